@@ -1,0 +1,39 @@
+//! The one error type of the numerical core.
+
+/// Everything that can stop the numerical core from running. A solve that ran but did
+/// not converge is not an error: it returns a report with a status.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A scenario number or structure is invalid; `field` is the TOML path of the
+    /// offending entry (for example `arm[1].links[0].mass`).
+    #[error("scenario field `{field}`: {reason}")]
+    Scenario {
+        /// TOML path of the field at fault.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// The scenario text is not valid TOML for the scenario schema (unknown keys, wrong
+    /// types, missing fields); the message names the key and the line.
+    #[error("scenario file: {0}")]
+    ScenarioParse(String),
+    /// No built-in scenario has this name.
+    #[error("unknown scenario `{0}` (built-in: dual-arm, dual-arm-paper, ring-N with N >= 2)")]
+    UnknownScenario(String),
+    /// An input sequence or vector has the wrong length.
+    #[error("dimension mismatch in {what}: expected {expected}, got {got}")]
+    Dimension {
+        /// Which input.
+        what: String,
+        /// Expected length.
+        expected: usize,
+        /// Actual length.
+        got: usize,
+    },
+    /// An input holds NaN or an infinite number.
+    #[error("non-finite number in {0}")]
+    NonFinite(String),
+}
+
+/// Result alias of the numerical core.
+pub type Result<T, E = Error> = std::result::Result<T, E>;

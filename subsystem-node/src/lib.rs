@@ -1,0 +1,8 @@
+//! armada's numerical core: the multiple-arm model of SPEC.md, its stage-coupled RK4
+//! discretisation, exact discrete adjoints, and the local problems of the decomposition.
+//! No I/O and no transport live here.
+
+pub mod error;
+pub mod scenario;
+
+pub use error::{Error, Result};
