@@ -6,3 +6,8 @@ pub mod error;
 pub mod scenario;
 
 pub use error::{Error, Result};
+pub mod model;
+pub mod scalar;
+pub mod sweep;
+pub mod ocp;
+pub mod solver;

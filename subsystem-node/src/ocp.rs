@@ -1,0 +1,170 @@
+//! An optimal control problem over one cluster: objective, exact gradient and exact
+//! Hessian with respect to the feed-forward torques, for fixed exogenous inputs.
+//!
+//! The Hessian is the derivative of the adjoint gradient, computed by running the same
+//! sweep on dual numbers with [`HESSIAN_LANES`] torque directions at a time: exact to
+//! rounding, no finite differences.
+
+use nalgebra::DMatrix;
+
+use crate::model::Problem;
+use crate::scalar::{Dual, Real};
+use crate::sweep::{Cluster, CostParts, Inputs, Sweep};
+
+/// Directions per dual sweep when forming a Hessian.
+pub const HESSIAN_LANES: usize = 8;
+type HDual = Dual<HESSIAN_LANES>;
+
+/// Exogenous inputs of a cluster problem (SPEC §6), owned. Empty vectors mean zero.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Exogenous {
+    /// Without the object: per cluster arm, the object position it sees (`2 * samples`).
+    pub position: Vec<f64>,
+    /// With the object: the spring anchor `A[n]` (`2 * samples`).
+    pub force: Vec<f64>,
+    /// Prices on the cluster arms' positions (per arm `2 * samples`).
+    pub arm_price: Vec<f64>,
+    /// Price on the object's positions (`2 * samples`).
+    pub object_price: Vec<f64>,
+}
+
+/// A cluster's optimal control problem with its workspaces.
+#[derive(Debug, Clone)]
+pub struct Ocp {
+    sweep: Sweep<f64>,
+    dual: Option<Box<Sweep<HDual>>>,
+    /// The exogenous inputs the objective is evaluated with.
+    pub exogenous: Exogenous,
+    dual_exogenous: [Vec<HDual>; 4],
+    dual_tau: Vec<HDual>,
+    evaluations: usize,
+}
+
+fn to_dual(src: &[f64], dst: &mut Vec<HDual>) {
+    dst.clear();
+    dst.extend(src.iter().map(|&v| HDual::cst(v)));
+}
+
+impl Ocp {
+    /// The problem of `cluster`, with zero exogenous inputs.
+    pub fn new(problem: &Problem, cluster: Cluster) -> Self {
+        Self {
+            sweep: Sweep::new(problem, cluster),
+            dual: None,
+            exogenous: Exogenous::default(),
+            dual_exogenous: Default::default(),
+            dual_tau: Vec::new(),
+            evaluations: 0,
+        }
+    }
+
+    /// The f64 sweep (trajectories and adjoint outputs of the last evaluation).
+    pub fn sweep(&self) -> &Sweep<f64> {
+        &self.sweep
+    }
+
+    /// Number of decision variables.
+    pub fn decisions(&self) -> usize {
+        self.sweep.decisions()
+    }
+
+    /// Sweeps run so far (forward passes, f64 and dual).
+    pub fn evaluations(&self) -> usize {
+        self.evaluations
+    }
+
+    fn inputs<'a>(exo: &'a Exogenous, tau: &'a [f64]) -> Inputs<'a, f64> {
+        Inputs {
+            tau_ff: tau,
+            exo_position: &exo.position,
+            exo_force: &exo.force,
+            arm_price: &exo.arm_price,
+            object_price: &exo.object_price,
+        }
+    }
+
+    /// Checks `tau` and the exogenous inputs against the cluster's dimensions and for
+    /// non-finite numbers.
+    pub fn check(&self, tau: &[f64]) -> crate::Result<()> {
+        self.sweep.check(&Self::inputs(&self.exogenous, tau))?;
+        let e = &self.exogenous;
+        for (name, v) in [
+            ("tau_ff", tau),
+            ("exogenous position", &e.position[..]),
+            ("exogenous force", &e.force[..]),
+            ("arm price", &e.arm_price[..]),
+            ("object price", &e.object_price[..]),
+        ] {
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(crate::Error::NonFinite(name.into()));
+            }
+        }
+        Ok(())
+    }
+
+    /// Objective at `tau` (forward pass only).
+    pub fn cost(&mut self, tau: &[f64]) -> CostParts<f64> {
+        self.evaluations += 1;
+        self.sweep.forward(&Self::inputs(&self.exogenous, tau))
+    }
+
+    /// Objective and gradient at `tau`; the gradient and the sensitivities are then in
+    /// [`Self::sweep`].
+    pub fn gradient(&mut self, tau: &[f64]) -> CostParts<f64> {
+        self.evaluations += 1;
+        let inputs = Self::inputs(&self.exogenous, tau);
+        let cost = self.sweep.forward(&inputs);
+        self.sweep.reverse(&inputs);
+        cost
+    }
+
+    /// The exact Hessian of the objective at `tau`, into `out` (resized if needed).
+    pub fn hessian(&mut self, problem: &Problem, tau: &[f64], out: &mut DMatrix<f64>) {
+        let n = tau.len();
+        if out.nrows() != n || out.ncols() != n {
+            *out = DMatrix::zeros(n, n);
+        }
+        let cluster = self.sweep.cluster.clone();
+        let dual = self.dual.get_or_insert_with(|| Box::new(Sweep::new(problem, cluster)));
+        let e = &self.exogenous;
+        to_dual(&e.position, &mut self.dual_exogenous[0]);
+        to_dual(&e.force, &mut self.dual_exogenous[1]);
+        to_dual(&e.arm_price, &mut self.dual_exogenous[2]);
+        to_dual(&e.object_price, &mut self.dual_exogenous[3]);
+        let mut first = 0;
+        while first < n {
+            let lanes = HESSIAN_LANES.min(n - first);
+            self.dual_tau.clear();
+            self.dual_tau.extend(tau.iter().map(|&v| HDual::cst(v)));
+            for l in 0..lanes {
+                self.dual_tau[first + l].d[l] = 1.0;
+            }
+            let [p, f, ap, op] = &self.dual_exogenous;
+            let inputs = Inputs {
+                tau_ff: &self.dual_tau,
+                exo_position: p,
+                exo_force: f,
+                arm_price: ap,
+                object_price: op,
+            };
+            dual.forward(&inputs);
+            dual.reverse(&inputs);
+            self.evaluations += 1;
+            let g = dual.gradient();
+            for l in 0..lanes {
+                for r in 0..n {
+                    out[(r, first + l)] = g[r].d[l];
+                }
+            }
+            first += lanes;
+        }
+        // Symmetrise the rounding.
+        for r in 0..n {
+            for c in 0..r {
+                let m = 0.5 * (out[(r, c)] + out[(c, r)]);
+                out[(r, c)] = m;
+                out[(c, r)] = m;
+            }
+        }
+    }
+}

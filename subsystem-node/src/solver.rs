@@ -1,0 +1,334 @@
+//! Solvers for one cluster problem over its feed-forward torques.
+//!
+//! - [`LocalMethod::Newton`]: minimisation by Newton's method with the exact Hessian
+//!   (Levenberg-shifted to positive definite when it is not), Armijo line search.
+//! - [`LocalMethod::Stationary`]: the stationary point nearest the warm start (SPEC §6,
+//!   price-only local problems, whose Lagrangian is in general a saddle): Newton on
+//!   `dL/dtau = 0` with the exact, possibly indefinite Hessian and a backtracking line
+//!   search on `|dL/dtau|`, steps capped by a trust radius.
+//! - [`LocalMethod::Gradient`]: the paper's first-level algorithm (§4.2, steps 1–6):
+//!   `tau <- tau - eta dL/dtau` until `sum |dL/dtau|^2 < eps`.
+//!
+//! Stopping is scale-aware (SPEC §5): a Newton-type solve converges when a full Newton
+//! step is below `step_tolerance` relative to the torques, or when the Newton decrement
+//! is below `decrement_tolerance` relative to the objective. The solve always ends with
+//! the sweep evaluated at the returned torques, so trajectories, gradient and prices in
+//! the workspace belong to them.
+
+use std::time::Instant;
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use crate::model::Problem;
+use crate::ocp::Ocp;
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    /// The stopping test was met.
+    Converged,
+    /// The iteration budget ran out.
+    MaxIterations,
+    /// The wall-clock budget ran out.
+    MaxTime,
+    /// No further progress was possible (line search failed at rounding level).
+    Stalled,
+    /// A non-finite number appeared.
+    Diverged,
+}
+
+impl SolveStatus {
+    /// Stable numeric code (used on the wire).
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Converged => 0,
+            Self::MaxIterations => 1,
+            Self::MaxTime => 2,
+            Self::Stalled => 3,
+            Self::Diverged => 4,
+        }
+    }
+
+    /// Inverse of [`Self::code`].
+    pub fn from_code(code: u32) -> Option<Self> {
+        Some(match code {
+            0 => Self::Converged,
+            1 => Self::MaxIterations,
+            2 => Self::MaxTime,
+            3 => Self::Stalled,
+            4 => Self::Diverged,
+            _ => return None,
+        })
+    }
+}
+
+/// Which first-level algorithm solves a cluster problem.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocalMethod {
+    /// Newton minimisation with the exact Hessian and a line search.
+    Newton,
+    /// Newton on the stationarity conditions (saddle points allowed).
+    Stationary,
+    /// The paper's fixed-step gradient method with step size `eta` and threshold `eps`
+    /// on `sum |dL/dtau|^2`.
+    Gradient {
+        /// Step size `eta`.
+        step_size: f64,
+        /// Threshold `eps` on `sum |dL/dtau|^2`.
+        threshold: f64,
+    },
+}
+
+/// Budgets and tolerances of a solve.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SolverOptions {
+    /// The algorithm.
+    pub method: LocalMethod,
+    /// Iteration budget.
+    pub max_iterations: usize,
+    /// Wall-clock budget (s).
+    pub max_seconds: f64,
+    /// Converged when a full Newton step is at most this, relative to `max(1, |tau|)`.
+    pub step_tolerance: f64,
+    /// Converged when the Newton decrement `-g.d` is at most this times `max(1, |L|)`.
+    pub decrement_tolerance: f64,
+    /// Largest step (max-norm, N m) of the stationary-point method.
+    pub trust_radius: f64,
+}
+
+impl Default for SolverOptions {
+    fn default() -> Self {
+        Self {
+            method: LocalMethod::Newton,
+            max_iterations: 100,
+            max_seconds: 60.0,
+            step_tolerance: 1e-9,
+            decrement_tolerance: 1e-26,
+            trust_radius: 5.0,
+        }
+    }
+}
+
+/// What a solve did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SolveReport {
+    /// How it ended.
+    pub status: SolveStatus,
+    /// Iterations (Newton steps or gradient steps) taken.
+    pub iterations: usize,
+    /// Objective at the returned torques.
+    pub cost: f64,
+    /// Euclidean norm of the gradient at the returned torques.
+    pub gradient_norm: f64,
+    /// Max-norm of the last Newton step (or gradient step), relative to `max(1, |tau|)`.
+    pub last_step: f64,
+    /// Last Newton decrement `-g.d` (NaN for the gradient method).
+    pub decrement: f64,
+    /// Sweeps (f64 and dual) used.
+    pub evaluations: usize,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+fn norm(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// Solves `ocp` over `tau` (warm start in, solution out).
+pub fn solve(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &SolverOptions) -> SolveReport {
+    let start = Instant::now();
+    let evals0 = ocp.evaluations();
+    let mut report = match options.method {
+        LocalMethod::Newton => newton(problem, ocp, tau, options, false, start),
+        LocalMethod::Stationary => newton(problem, ocp, tau, options, true, start),
+        LocalMethod::Gradient { step_size, threshold } => gradient(ocp, tau, options, step_size, threshold, start),
+    };
+    report.evaluations = ocp.evaluations() - evals0;
+    report.seconds = start.elapsed().as_secs_f64();
+    report
+}
+
+/// Solves `(H + mu I) d = -g`; for a minimisation `mu >= 0` grows until the Cholesky
+/// factorisation succeeds; for a stationary point an LU solve of `H` itself.
+fn newton_direction(h: &DMatrix<f64>, g: &[f64], stationary: bool) -> Option<DVector<f64>> {
+    let n = g.len();
+    let rhs = DVector::from_iterator(n, g.iter().map(|v| -v));
+    if stationary {
+        return h.clone().lu().solve(&rhs).filter(|d| d.iter().all(|v| v.is_finite()));
+    }
+    let scale = (0..n).fold(0.0f64, |m, i| m.max(h[(i, i)].abs())).max(1e-300);
+    let mut mu = 0.0;
+    for _ in 0..40 {
+        let mut shifted = h.clone();
+        for i in 0..n {
+            shifted[(i, i)] += mu;
+        }
+        if let Some(ch) = shifted.cholesky() {
+            let d = ch.solve(&rhs);
+            if d.iter().all(|v| v.is_finite()) {
+                return Some(d);
+            }
+        }
+        mu = if mu == 0.0 { 1e-10 * scale } else { mu * 10.0 };
+    }
+    None
+}
+
+fn newton(
+    problem: &Problem,
+    ocp: &mut Ocp,
+    tau: &mut [f64],
+    options: &SolverOptions,
+    stationary: bool,
+    start: Instant,
+) -> SolveReport {
+    let n = tau.len();
+    let mut h = DMatrix::zeros(n, n);
+    let mut trial = vec![0.0; n];
+    let mut cost = ocp.gradient(tau).total();
+    let mut g: Vec<f64> = ocp.sweep().gradient().to_vec();
+    let mut report = SolveReport {
+        status: SolveStatus::MaxIterations,
+        iterations: 0,
+        cost,
+        gradient_norm: norm(&g),
+        last_step: f64::NAN,
+        decrement: f64::NAN,
+        evaluations: 0,
+        seconds: 0.0,
+    };
+    if n == 0 {
+        report.status = SolveStatus::Converged;
+        return report;
+    }
+    while report.iterations < options.max_iterations {
+        if !cost.is_finite() || g.iter().any(|v| !v.is_finite()) {
+            report.status = SolveStatus::Diverged;
+            break;
+        }
+        if start.elapsed().as_secs_f64() > options.max_seconds {
+            report.status = SolveStatus::MaxTime;
+            break;
+        }
+        ocp.hessian(problem, tau, &mut h);
+        let Some(mut d) = newton_direction(&h, &g, stationary) else {
+            report.status = if h.iter().all(|v| v.is_finite()) { SolveStatus::Stalled } else { SolveStatus::Diverged };
+            break;
+        };
+        let decrement = -g.iter().zip(d.iter()).map(|(a, b)| a * b).sum::<f64>();
+        report.decrement = decrement;
+        let scale = max_abs(tau).max(1.0);
+        let mut step_rel = d.amax() / scale;
+        if !stationary && decrement <= options.decrement_tolerance * cost.abs().max(1.0) {
+            report.last_step = step_rel;
+            report.status = SolveStatus::Converged;
+            break;
+        }
+        if stationary && d.amax() > options.trust_radius {
+            d *= options.trust_radius / d.amax();
+            step_rel = d.amax() / scale;
+        }
+        // Line search: Armijo on the objective, or sufficient decrease of |g|^2.
+        let g2 = g.iter().map(|v| v * v).sum::<f64>();
+        let mut t = 1.0;
+        let mut accepted = false;
+        for _ in 0..40 {
+            for i in 0..n {
+                trial[i] = tau[i] + t * d[i];
+            }
+            let c_new = ocp.gradient(&trial).total();
+            let ok = if stationary {
+                let g2_new = ocp.sweep().gradient().iter().map(|v| v * v).sum::<f64>();
+                g2_new.is_finite() && g2_new <= (1.0 - 1e-4 * t) * g2
+            } else {
+                c_new.is_finite() && c_new <= cost - 1e-4 * t * decrement
+            };
+            // At rounding level a full step may not decrease the merit measurably.
+            let tiny = step_rel * t <= options.step_tolerance;
+            if ok || (tiny && c_new.is_finite() && (stationary || c_new <= cost + 1e-14 * cost.abs().max(1.0))) {
+                tau.copy_from_slice(&trial);
+                cost = c_new;
+                g.copy_from_slice(ocp.sweep().gradient());
+                accepted = true;
+                break;
+            }
+            t *= 0.5;
+        }
+        report.iterations += 1;
+        report.last_step = step_rel * t;
+        if !accepted {
+            // Restore the sweep at the current torques.
+            cost = ocp.gradient(tau).total();
+            g.copy_from_slice(ocp.sweep().gradient());
+            report.status = SolveStatus::Stalled;
+            break;
+        }
+        if t == 1.0 && step_rel <= options.step_tolerance {
+            report.status = SolveStatus::Converged;
+            break;
+        }
+    }
+    report.cost = cost;
+    report.gradient_norm = norm(&g);
+    if !cost.is_finite() || !report.gradient_norm.is_finite() {
+        report.status = SolveStatus::Diverged;
+    }
+    report
+}
+
+fn gradient(
+    ocp: &mut Ocp,
+    tau: &mut [f64],
+    options: &SolverOptions,
+    step_size: f64,
+    threshold: f64,
+    start: Instant,
+) -> SolveReport {
+    let mut cost = ocp.gradient(tau).total();
+    let mut report = SolveReport {
+        status: SolveStatus::MaxIterations,
+        iterations: 0,
+        cost,
+        gradient_norm: norm(ocp.sweep().gradient()),
+        last_step: f64::NAN,
+        decrement: f64::NAN,
+        evaluations: 0,
+        seconds: 0.0,
+    };
+    loop {
+        let g = ocp.sweep().gradient();
+        let g2: f64 = g.iter().map(|v| v * v).sum();
+        report.gradient_norm = g2.sqrt();
+        report.cost = cost;
+        if !g2.is_finite() || !cost.is_finite() {
+            report.status = SolveStatus::Diverged;
+            break;
+        }
+        if g2 < threshold {
+            report.status = SolveStatus::Converged;
+            break;
+        }
+        if report.iterations >= options.max_iterations {
+            break;
+        }
+        if start.elapsed().as_secs_f64() > options.max_seconds {
+            report.status = SolveStatus::MaxTime;
+            break;
+        }
+        let scale = max_abs(tau).max(1.0);
+        for (t, gi) in tau.iter_mut().zip(g.iter()) {
+            *t -= step_size * gi;
+        }
+        report.last_step = step_size * max_abs(g) / scale;
+        report.iterations += 1;
+        cost = ocp.gradient(tau).total();
+    }
+    report
+}
