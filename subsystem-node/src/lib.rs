@@ -11,3 +11,4 @@ pub mod scalar;
 pub mod sweep;
 pub mod ocp;
 pub mod solver;
+pub mod local;

@@ -1,0 +1,216 @@
+//! The first level: one local problem per subsystem (SPEC §6), and the round logic of a
+//! subsystem node, free of any transport (so recorded predictions can be replayed).
+//!
+//! Sequences are flat `[f64]` of `2 * samples` numbers (`samples = 4 Nf + 1` two-vectors,
+//! sample `4j + c` = stage point `c` of fine step `j`).
+//!
+//! | subsystem | kind | receives | reports |
+//! |---|---|---|---|
+//! | arm `i` | object-aware | `zb_i`, `bs_i` | `p_ei`, `beta_i`, `tau_ff_i` |
+//! | arm `i` | price-only | `z^_i` (object position), `beta^_oi` | `p_ei`, `beta_i`, `tau_ff_i` |
+//! | object | — | `A = sum_j K_j z^_oj`, `sum_j beta^_j` | `r`, `sigma = -dL_o/dA` |
+//!
+//! The object's prices for every arm follow from one sequence: `beta_oi[n] = K_i
+//! sigma[n]` (the end effectors enter the object only through `A`), so the object sends
+//! `sigma` instead of `m - 1` copies of it scaled by each `K_i`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::Problem;
+use crate::ocp::{Exogenous, Ocp};
+use crate::solver::{solve, SolveReport, SolverOptions};
+use crate::sweep::Cluster;
+
+/// Which local problem the arms solve.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LocalKind {
+    /// Arm plus an exact copy of the object (SPEC §6, the default).
+    ObjectAware,
+    /// The arm alone with a price on its end effector.
+    PriceOnly,
+}
+
+/// Which subsystem a node is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Subsystem {
+    /// Arm `i`, 0-based index into the scenario's arms (displayed 1-based: `arm-1`).
+    Arm(usize),
+    /// The object.
+    Object,
+}
+
+impl std::fmt::Display for Subsystem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Arm(i) => write!(f, "arm-{}", i + 1),
+            Self::Object => write!(f, "object"),
+        }
+    }
+}
+
+/// What one subsystem reports for one round.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Response {
+    /// Positions at every sample: `p_ei` for an arm, `r` for the object.
+    pub positions: Vec<f64>,
+    /// Prices: `beta_i` for an arm, `sigma` for the object.
+    pub price: Vec<f64>,
+    /// An arm's feed-forward torques (`2N`); empty for the object.
+    pub torques: Vec<f64>,
+    /// Local cost without price terms: `J_i` (arm, object-aware: `J_i` only) or `J_o`.
+    pub cost: f64,
+    /// The local objective including price terms (and the copy's `J_o^(i)`).
+    pub objective: f64,
+    /// How the local solve ended.
+    pub report: SolveReport,
+}
+
+/// The 2x2 matrix sum of the stiffnesses of every arm but `skip`.
+pub fn stiffness_without(problem: &Problem, skip: Option<usize>) -> [[f64; 2]; 2] {
+    let mut k = [[0.0; 2]; 2];
+    for (a, arm) in problem.arms.iter().enumerate() {
+        if Some(a) != skip {
+            for r in 0..2 {
+                for c in 0..2 {
+                    k[r][c] += arm.stiffness[r][c];
+                }
+            }
+        }
+    }
+    k
+}
+
+/// Local state of one subsystem across rounds: its problem, workspace and warm start.
+#[derive(Debug, Clone)]
+pub struct LocalProblem {
+    /// Which subsystem.
+    pub subsystem: Subsystem,
+    /// Which local problem (arms only).
+    pub kind: LocalKind,
+    problem: Problem,
+    ocp: Ocp,
+    tau: Vec<f64>,
+    options: SolverOptions,
+    kbar: [[f64; 2]; 2],
+}
+
+impl LocalProblem {
+    /// The local problem of `subsystem`, warm-started at the scenario's initial guess.
+    pub fn new(problem: &Problem, subsystem: Subsystem, kind: LocalKind, options: SolverOptions) -> crate::Result<Self> {
+        let (cluster, tau, kbar) = match subsystem {
+            Subsystem::Arm(i) => {
+                if i >= problem.arm_count() {
+                    return Err(crate::Error::Scenario {
+                        field: "arm".into(),
+                        reason: format!("subsystem arm-{} does not exist: the scenario has {} arms", i + 1, problem.arm_count()),
+                    });
+                }
+                let guess = problem.scenario.initial_guess()[i];
+                let tau = (0..problem.intervals).flat_map(|_| guess).collect();
+                let object = kind == LocalKind::ObjectAware;
+                (Cluster { arms: vec![i], object }, tau, stiffness_without(problem, Some(i)))
+            }
+            Subsystem::Object => (Cluster { arms: vec![], object: true }, Vec::new(), stiffness_without(problem, None)),
+        };
+        Ok(Self { subsystem, kind, problem: problem.clone(), ocp: Ocp::new(problem, cluster), tau, options, kbar })
+    }
+
+    /// Current torques (the warm start of the next round).
+    pub fn torques(&self) -> &[f64] {
+        &self.tau
+    }
+
+    /// Replaces the warm start (for example after a restart).
+    pub fn set_torques(&mut self, tau: &[f64]) -> crate::Result<()> {
+        if tau.len() != self.tau.len() {
+            return Err(crate::Error::Dimension { what: "torques".into(), expected: self.tau.len(), got: tau.len() });
+        }
+        self.tau.copy_from_slice(tau);
+        Ok(())
+    }
+
+    /// The solver options.
+    pub fn options_mut(&mut self) -> &mut SolverOptions {
+        &mut self.options
+    }
+
+    /// The workspace after the last round (trajectories of the local model).
+    pub fn ocp(&self) -> &Ocp {
+        &self.ocp
+    }
+
+    /// One round: takes the two predicted sequences of the table above, solves the
+    /// local problem warm-started from the last round, and reports.
+    pub fn respond(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Response> {
+        let seq = 2 * self.problem.samples();
+        for (what, s) in [("first prediction sequence", first), ("second prediction sequence", second)] {
+            if s.len() != seq {
+                return Err(crate::Error::Dimension { what: format!("{} {what}", self.subsystem), expected: seq, got: s.len() });
+            }
+            if s.iter().any(|v| !v.is_finite()) {
+                return Err(crate::Error::NonFinite(format!("{} {what}", self.subsystem)));
+            }
+        }
+        let exo = &mut self.ocp.exogenous;
+        match (self.subsystem, self.kind) {
+            (Subsystem::Object, _) => {
+                exo.force.clear();
+                exo.force.extend_from_slice(first);
+                exo.object_price.clear();
+                exo.object_price.extend_from_slice(second);
+            }
+            (Subsystem::Arm(_), LocalKind::ObjectAware) => {
+                let k = self.kbar;
+                exo.force.clear();
+                exo.force.extend(first.chunks_exact(2).flat_map(|z| {
+                    [k[0][0] * z[0] + k[0][1] * z[1], k[1][0] * z[0] + k[1][1] * z[1]]
+                }));
+                exo.object_price.clear();
+                exo.object_price.extend_from_slice(second);
+            }
+            (Subsystem::Arm(_), LocalKind::PriceOnly) => {
+                exo.position.clear();
+                exo.position.extend_from_slice(first);
+                exo.arm_price.clear();
+                exo.arm_price.extend_from_slice(second);
+            }
+        }
+        let report = solve(&self.problem, &mut self.ocp, &mut self.tau, &self.options);
+        let sweep = self.ocp.sweep();
+        let cost = sweep.cost();
+        Ok(match self.subsystem {
+            Subsystem::Object => Response {
+                positions: sweep.object_positions().to_vec(),
+                price: sweep.anchor_sensitivity().iter().map(|v| -v).collect(),
+                torques: Vec::new(),
+                cost: cost.object,
+                objective: cost.total(),
+                report,
+            },
+            Subsystem::Arm(_) => Response {
+                positions: sweep.arm_positions(0).to_vec(),
+                price: sweep.input_sensitivity(0).iter().map(|v| -v).collect(),
+                torques: self.tau.clone(),
+                cost: cost.arms,
+                objective: cost.total(),
+                report,
+            },
+        })
+    }
+}
+
+/// Objects with no decision variables need no budget; this is the options a node uses
+/// when none are given.
+pub fn default_options(kind: LocalKind) -> SolverOptions {
+    let mut o = SolverOptions::default();
+    if kind == LocalKind::PriceOnly {
+        o.method = crate::solver::LocalMethod::Stationary;
+    }
+    o
+}
+
+/// Exogenous inputs are exposed for tests that build local problems by hand.
+pub fn exogenous_of(local: &LocalProblem) -> &Exogenous {
+    &local.ocp.exogenous
+}
