@@ -1,1 +1,5 @@
+//! armada's second level: the centralised reference solver and the coordination of the
+//! subsystems' local problems (SPEC §7), written against a small transport trait so
+//! that the same loop runs in-process and over iceoryx2.
 
+pub mod centralized;

@@ -12,3 +12,4 @@ pub mod sweep;
 pub mod ocp;
 pub mod solver;
 pub mod local;
+pub mod trajectory;

@@ -1,7 +1,11 @@
 //! Solvers for one cluster problem over its feed-forward torques.
 //!
-//! - [`LocalMethod::Newton`]: minimisation by Newton's method with the exact Hessian
-//!   (Levenberg-shifted to positive definite when it is not), Armijo line search.
+//! - [`LocalMethod::Newton`]: minimisation by a trust-region Newton method with the
+//!   exact Hessian: the Newton step where the Hessian is positive definite and the step
+//!   fits the region, otherwise the exact trust-region step `(H + lambda I) d = -g`,
+//!   `|d| = radius`, from the Hessian's eigen-decomposition (Moré–Sorensen), which
+//!   follows negative curvature out of saddles and across the 12 orders of magnitude of
+//!   the open-loop scenarios.
 //! - [`LocalMethod::Stationary`]: the stationary point nearest the warm start (SPEC §6,
 //!   price-only local problems, whose Lagrangian is in general a saddle): Newton on
 //!   `dL/dtau = 0` with the exact, possibly indefinite Hessian and a backtracking line
@@ -146,7 +150,7 @@ pub fn solve(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &Solver
     let start = Instant::now();
     let evals0 = ocp.evaluations();
     let mut report = match options.method {
-        LocalMethod::Newton => newton(problem, ocp, tau, options, false, start),
+        LocalMethod::Newton => trust_region(problem, ocp, tau, options, start),
         LocalMethod::Stationary => newton(problem, ocp, tau, options, true, start),
         LocalMethod::Gradient { step_size, threshold } => gradient(ocp, tau, options, step_size, threshold, start),
     };
@@ -329,6 +333,182 @@ fn gradient(
         report.last_step = step_size * max_abs(g) / scale;
         report.iterations += 1;
         cost = ocp.gradient(tau).total();
+    }
+    report
+}
+
+/// `-(g.d + d.H d / 2)`: the decrease that the quadratic model predicts for step `d`.
+fn predicted_decrease(h: &DMatrix<f64>, g: &[f64], d: &DVector<f64>) -> f64 {
+    let hd = h * d;
+    -(g.iter().zip(d.iter()).map(|(a, b)| a * b).sum::<f64>() + 0.5 * d.dot(&hd))
+}
+
+/// The exact trust-region step of radius `radius` from the eigen-decomposition of `h`.
+fn trust_region_step(h: &DMatrix<f64>, g: &[f64], radius: f64) -> Option<DVector<f64>> {
+    let n = g.len();
+    let eig = h.clone().symmetric_eigen();
+    let v = &eig.eigenvectors;
+    let e = &eig.eigenvalues;
+    let gv = DVector::from_column_slice(g);
+    let gt = v.transpose() * &gv;
+    let e_min = e.min();
+    let step_len = |lambda: f64| -> f64 {
+        (0..n).map(|i| (gt[i] / (e[i] + lambda)).powi(2)).sum::<f64>().sqrt()
+    };
+    // lambda in (max(0, -e_min), inf): |d| decreases monotonically from +inf (or from the
+    // Newton step's length) to 0; bisection on a log scale.
+    let scale = e.amax().max(gv.norm() / radius).max(1e-300);
+    let mut lo = (-e_min).max(0.0);
+    let mut hi = lo + scale + gv.norm() / radius;
+    if step_len(lo + 1e-300) <= radius && e_min > 0.0 {
+        hi = 0.0;
+    } else {
+        for _ in 0..200 {
+            let mid = if lo > 0.0 { (lo * hi).sqrt() } else { 0.5 * hi };
+            let mid = if mid <= lo || mid >= hi { 0.5 * (lo + hi) } else { mid };
+            if step_len(mid) > radius {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+            if hi - lo <= 1e-15 * hi {
+                break;
+            }
+        }
+    }
+    let lambda = hi;
+    let mut dt = DVector::zeros(n);
+    for i in 0..n {
+        let den = e[i] + lambda;
+        dt[i] = if den > 0.0 { -gt[i] / den } else { 0.0 };
+    }
+    // Hard case: the gradient has no component along the lowest eigenvector; add it.
+    let len = dt.norm();
+    if e_min < 0.0 && len < 0.999 * radius {
+        let k = (0..n).min_by(|&a, &b| e[a].total_cmp(&e[b])).unwrap_or(0);
+        dt[k] += (radius * radius - len * len).max(0.0).sqrt();
+    }
+    let d = v * dt;
+    d.iter().all(|x| x.is_finite()).then_some(d)
+}
+
+fn trust_region(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &SolverOptions, start: Instant) -> SolveReport {
+    let n = tau.len();
+    let mut h = DMatrix::zeros(n, n);
+    let mut trial = vec![0.0; n];
+    let mut cost = ocp.gradient(tau).total();
+    let mut g: Vec<f64> = ocp.sweep().gradient().to_vec();
+    let mut report = SolveReport {
+        status: SolveStatus::MaxIterations,
+        iterations: 0,
+        cost,
+        gradient_norm: norm(&g),
+        last_step: f64::NAN,
+        decrement: f64::NAN,
+        evaluations: 0,
+        seconds: 0.0,
+    };
+    if n == 0 {
+        report.status = SolveStatus::Converged;
+        return report;
+    }
+    let mut radius = options.trust_radius.max(1e-3) * (n as f64).sqrt();
+    let mut need_hessian = true;
+    while report.iterations < options.max_iterations {
+        if !cost.is_finite() || g.iter().any(|v| !v.is_finite()) {
+            report.status = SolveStatus::Diverged;
+            break;
+        }
+        if start.elapsed().as_secs_f64() > options.max_seconds {
+            report.status = SolveStatus::MaxTime;
+            break;
+        }
+        if need_hessian {
+            ocp.hessian(problem, tau, &mut h);
+            if h.iter().any(|v| !v.is_finite()) {
+                report.status = SolveStatus::Diverged;
+                break;
+            }
+        }
+        let rhs = DVector::from_iterator(n, g.iter().map(|v| -v));
+        let newton_step = h.clone().cholesky().map(|ch| ch.solve(&rhs)).filter(|d| d.iter().all(|v| v.is_finite()));
+        let scale = max_abs(tau).max(1.0);
+        let (d, is_newton) = match newton_step {
+            Some(d) => {
+                let decrement = -g.iter().zip(d.iter()).map(|(a, b)| a * b).sum::<f64>();
+                report.decrement = decrement;
+                if decrement <= options.decrement_tolerance * cost.abs().max(1.0) {
+                    report.last_step = d.amax() / scale;
+                    report.status = SolveStatus::Converged;
+                    break;
+                }
+                if d.norm() <= radius {
+                    (d, true)
+                } else {
+                    match trust_region_step(&h, &g, radius) {
+                        Some(d) => (d, false),
+                        None => {
+                            report.status = SolveStatus::Stalled;
+                            break;
+                        }
+                    }
+                }
+            }
+            None => match trust_region_step(&h, &g, radius) {
+                Some(d) => (d, false),
+                None => {
+                    report.status = SolveStatus::Stalled;
+                    break;
+                }
+            },
+        };
+        let predicted = predicted_decrease(&h, &g, &d);
+        for i in 0..n {
+            trial[i] = tau[i] + d[i];
+        }
+        let c_new = ocp.gradient(&trial).total();
+        let actual = cost - c_new;
+        let floor = 1e-13 * cost.abs().max(1.0);
+        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor { 1.0 } else { actual / predicted };
+        let step_rel = d.amax() / scale;
+        report.iterations += 1;
+        report.last_step = step_rel;
+        let dn = d.norm();
+        tracing::trace!(iteration = report.iterations, cost, c_new, predicted, ratio, radius, step = dn, is_newton, "trust-region step");
+        if !c_new.is_finite() || ratio < 0.25 {
+            radius = 0.25 * dn;
+        } else if ratio > 0.75 && dn >= 0.99 * radius {
+            radius *= 2.0;
+        }
+        if c_new.is_finite() && ratio > 1e-4 {
+            tau.copy_from_slice(&trial);
+            cost = c_new;
+            g.copy_from_slice(ocp.sweep().gradient());
+            need_hessian = true;
+            if is_newton && step_rel <= options.step_tolerance {
+                report.status = SolveStatus::Converged;
+                break;
+            }
+        } else {
+            need_hessian = false;
+            if radius <= 1e-14 * scale {
+                // Restore the sweep at the current torques.
+                cost = ocp.gradient(tau).total();
+                g.copy_from_slice(ocp.sweep().gradient());
+                report.status = SolveStatus::Stalled;
+                break;
+            }
+        }
+    }
+    if report.status != SolveStatus::Converged || ocp.sweep().gradient().len() != n {
+        // Make sure the workspace holds the returned point.
+        cost = ocp.gradient(tau).total();
+        g.copy_from_slice(ocp.sweep().gradient());
+    }
+    report.cost = cost;
+    report.gradient_norm = norm(&g);
+    if !cost.is_finite() || !report.gradient_norm.is_finite() {
+        report.status = SolveStatus::Diverged;
     }
     report
 }

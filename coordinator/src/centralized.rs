@@ -1,0 +1,117 @@
+//! The centralised reference solver: the whole problem of SPEC §5 in one process,
+//! single shooting over all feed-forward torques, from the initial guess of SPEC §8.
+//!
+//! Newton's method with the exact Hessian (dual-number derivative of the adjoint
+//! gradient), Levenberg-shifted where it is not positive definite, with an Armijo line
+//! search; it stops on the Newton decrement or on the relative step (SPEC §5: an
+//! absolute gradient test cannot work at these condition numbers). The paper's
+//! fixed-step gradient method is available through [`LocalMethod::Gradient`].
+
+use std::time::Instant;
+
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+use subsystem_node::model::Problem;
+use subsystem_node::ocp::Ocp;
+use subsystem_node::solver::{solve, LocalMethod, SolveReport, SolverOptions};
+use subsystem_node::sweep::{Cluster, CostParts};
+use subsystem_node::trajectory::{coupled_trajectory, Trajectory};
+
+/// Eigenvalue range of the Hessian at the solution, the measure of conditioning.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Conditioning {
+    /// Smallest eigenvalue.
+    pub min_eigenvalue: f64,
+    /// Largest eigenvalue.
+    pub max_eigenvalue: f64,
+}
+
+impl Conditioning {
+    /// `max / min` (infinite if `min <= 0`).
+    pub fn condition_number(&self) -> f64 {
+        if self.min_eigenvalue > 0.0 {
+            self.max_eigenvalue / self.min_eigenvalue
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// Whether the Hessian is positive definite (a strict local minimum).
+    pub fn positive_definite(&self) -> bool {
+        self.min_eigenvalue > 0.0
+    }
+}
+
+/// The centralised solution.
+#[derive(Debug, Clone)]
+pub struct CentralizedSolution {
+    /// Feed-forward torques, per arm `2N` (`[tau1, tau2]` per interval), concatenated.
+    pub torques: Vec<f64>,
+    /// How the solve ended.
+    pub report: SolveReport,
+    /// `J` and its split.
+    pub cost: CostParts<f64>,
+    /// Coupled trajectories at the solution.
+    pub trajectory: Trajectory,
+    /// Hessian eigenvalues at the solution (when it was formed: up to
+    /// [`CONDITIONING_LIMIT`] decisions).
+    pub conditioning: Option<Conditioning>,
+    /// Wall time of the whole call (s).
+    pub seconds: f64,
+}
+
+/// Largest number of decisions for which the solution's Hessian eigenvalues are
+/// computed.
+pub const CONDITIONING_LIMIT: usize = 800;
+
+/// Options of the centralised solve: Newton by default.
+pub fn default_options() -> SolverOptions {
+    SolverOptions { max_iterations: 5000, max_seconds: 600.0, ..SolverOptions::default() }
+}
+
+/// The paper's centralised gradient method, for comparison.
+pub fn gradient_options(step_size: f64, threshold: f64, max_iterations: usize) -> SolverOptions {
+    SolverOptions {
+        method: LocalMethod::Gradient { step_size, threshold },
+        max_iterations,
+        ..default_options()
+    }
+}
+
+/// The initial guess of SPEC §8: each arm's holding torque on every interval.
+pub fn initial_guess(problem: &Problem) -> Vec<f64> {
+    problem
+        .scenario
+        .initial_guess()
+        .iter()
+        .flat_map(|g| (0..problem.intervals).flat_map(move |_| *g))
+        .collect()
+}
+
+/// Hessian eigenvalue range of the coupled problem at `tau`.
+pub fn conditioning(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> Conditioning {
+    let mut h = DMatrix::zeros(0, 0);
+    ocp.hessian(problem, tau, &mut h);
+    let eig = h.symmetric_eigenvalues();
+    Conditioning { min_eigenvalue: eig.min(), max_eigenvalue: eig.max() }
+}
+
+/// Solves the centralised problem from `start` (the SPEC initial guess if `None`).
+pub fn solve_centralized(
+    problem: &Problem,
+    start: Option<&[f64]>,
+    options: &SolverOptions,
+) -> subsystem_node::Result<CentralizedSolution> {
+    let t0 = Instant::now();
+    let mut tau = match start {
+        Some(s) => s.to_vec(),
+        None => initial_guess(problem),
+    };
+    let mut ocp = Ocp::new(problem, Cluster::coupled(problem));
+    ocp.check(&tau)?;
+    let report = solve(problem, &mut ocp, &mut tau, options);
+    let conditioning =
+        (tau.len() <= CONDITIONING_LIMIT && report.cost.is_finite()).then(|| conditioning(problem, &mut ocp, &tau));
+    let (cost, trajectory) = coupled_trajectory(problem, &tau)?;
+    Ok(CentralizedSolution { torques: tau, report, cost, trajectory, conditioning, seconds: t0.elapsed().as_secs_f64() })
+}
