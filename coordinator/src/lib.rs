@@ -3,3 +3,8 @@
 //! that the same loop runs in-process and over iceoryx2.
 
 pub mod centralized;
+pub mod coordination;
+pub mod error;
+pub mod transport;
+
+pub use error::{Error, Result};

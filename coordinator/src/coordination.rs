@@ -1,0 +1,648 @@
+//! The second level (SPEC §7): the coordinator predicts interactions and prices `w`,
+//! the subsystems answer `F(w)`, and the update drives the interaction prediction error
+//! `e(w) = F(w) - w` to zero. At `e = 0` the hierarchical solution is the centralised
+//! optimum (SPEC §6).
+//!
+//! | method | local problems | `w` | update |
+//! |---|---|---|---|
+//! | `anderson` | object-aware | `(z^_oi, beta^_i)` per arm | Anderson(depth) on `G(w) = w + omega e(w)`, `omega = 1/n` |
+//! | `relaxation` | object-aware | same | `w <- w + omega e` |
+//! | `paper` | price-only, prices 0 | `(r^, z^_oi)` | `w <- w + omega e` (the interaction-prediction iteration with prices fixed at zero) |
+//!
+//! Sequence layout: see `subsystem_node::local`. The loop is written once against
+//! [`Transport`]: the same code runs in-process and across processes.
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+use subsystem_node::local::{LocalKind, Response, Subsystem};
+use subsystem_node::model::Problem;
+use subsystem_node::ocp::Ocp;
+use subsystem_node::solver::SolveStatus;
+use subsystem_node::sweep::{Cluster, CostParts};
+use subsystem_node::trajectory::{coupled_trajectory, Trajectory};
+
+use crate::centralized::initial_guess;
+use crate::error::{Error, Result};
+use crate::transport::{Request, Transport};
+
+/// A coordination method (SPEC §7).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// Anderson acceleration of the damped fixed-point map (default).
+    Anderson {
+        /// History depth.
+        depth: usize,
+        /// Damping `omega` of `G(w) = w + omega e(w)`; `None` = `1/n`.
+        omega: Option<f64>,
+    },
+    /// Damped fixed-point iteration `w <- w + omega e`.
+    Relaxation {
+        /// `omega`; `None` = `1/n`.
+        omega: Option<f64>,
+    },
+    /// The paper's scheme as printed: prices held at zero, price-only local problems;
+    /// reaches a consistent point that is not the optimum.
+    Paper {
+        /// `omega`; `None` = 1.
+        omega: Option<f64>,
+    },
+}
+
+impl Method {
+    /// The method's name on the command line and in results.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Anderson { .. } => "anderson",
+            Self::Relaxation { .. } => "relaxation",
+            Self::Paper { .. } => "paper",
+        }
+    }
+
+    /// Which local problem the arms solve under this method.
+    pub fn local_kind(&self) -> LocalKind {
+        match self {
+            Self::Anderson { .. } | Self::Relaxation { .. } => LocalKind::ObjectAware,
+            Self::Paper { .. } => LocalKind::PriceOnly,
+        }
+    }
+
+    /// Whether the method predicts prices.
+    pub fn has_prices(&self) -> bool {
+        !matches!(self, Self::Paper { .. })
+    }
+}
+
+impl Default for Method {
+    fn default() -> Self {
+        Self::Anderson { depth: 10, omega: None }
+    }
+}
+
+/// Budgets and tolerances of a coordination run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CoordinationOptions {
+    /// The method.
+    pub method: Method,
+    /// Converged when `NSSE_z`, `NSSE_beta` and `step` are all at most this.
+    pub tolerance: f64,
+    /// Outer iteration budget.
+    pub max_iterations: usize,
+    /// Wall-clock budget (s).
+    pub max_seconds: f64,
+    /// Stalled when the best error has not improved for this many iterations.
+    pub stall_iterations: usize,
+}
+
+impl Default for CoordinationOptions {
+    fn default() -> Self {
+        Self { method: Method::default(), tolerance: 1e-12, max_iterations: 500, max_seconds: 600.0, stall_iterations: 60 }
+    }
+}
+
+impl CoordinationOptions {
+    /// Checks the settings; errors name the setting.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |field: &str, reason: &str| Err(Error::Setting { field: field.into(), reason: reason.into() });
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
+            return bad("tolerance", "must be a positive number");
+        }
+        if self.max_iterations == 0 {
+            return bad("max_iterations", "must be at least 1");
+        }
+        if !(self.max_seconds > 0.0) {
+            return bad("max_seconds", "must be positive");
+        }
+        match self.method {
+            Method::Anderson { depth, omega } => {
+                if depth == 0 || depth > 100 {
+                    return bad("depth", "must be between 1 and 100");
+                }
+                if let Some(w) = omega {
+                    if !(w.is_finite() && w > 0.0 && w <= 2.0) {
+                        return bad("omega", "must be in (0, 2]");
+                    }
+                }
+            }
+            Method::Relaxation { omega } | Method::Paper { omega } => {
+                if let Some(w) = omega {
+                    if !(w.is_finite() && w > 0.0 && w <= 2.0) {
+                        return bad("omega", "must be in (0, 2]");
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How a coordination run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CoordinationStatus {
+    /// NSSE and step at most the tolerance, every local solve converged.
+    Converged,
+    /// The iteration budget ran out.
+    MaxIterations,
+    /// The wall-clock budget ran out.
+    MaxTime,
+    /// A figure became non-finite or grew past 1e6 times its start.
+    Diverged,
+    /// The error stopped decreasing.
+    Stalled,
+}
+
+/// Figures of one outer iteration (SPEC §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct IterationRecord {
+    /// Outer iteration, from 1.
+    pub iteration: usize,
+    /// `NSSE_z` of the predictions of this iteration.
+    pub nsse_z: f64,
+    /// `NSSE_beta` (`None` when prices are not predicted).
+    pub nsse_beta: Option<f64>,
+    /// `|w_new - w| / max(|w|, 1)` of this iteration's update.
+    pub step: f64,
+    /// `J` on the coupled model with the torques of this iteration.
+    pub cost: f64,
+    /// Exchanges with the subsystems in this iteration.
+    pub inner_rounds: usize,
+    /// Local solver iterations, per subsystem (arms in order, then the object).
+    pub local_iterations: Vec<usize>,
+    /// Slowest local solve of this iteration (s).
+    pub slowest_local_seconds: f64,
+    /// Wall time of this iteration (s).
+    pub seconds: f64,
+}
+
+/// The outcome of a coordination run.
+#[derive(Debug, Clone)]
+pub struct CoordinationResult {
+    /// Method used.
+    pub method: Method,
+    /// How it ended.
+    pub status: CoordinationStatus,
+    /// A sentence saying why it ended.
+    pub reason: String,
+    /// Outer iterations.
+    pub iterations: usize,
+    /// Exchanges with the subsystems in all.
+    pub rounds: usize,
+    /// Per iteration.
+    pub history: Vec<IterationRecord>,
+    /// Feed-forward torques of the last responses, per arm `2N`, concatenated.
+    pub torques: Vec<f64>,
+    /// `J` on the coupled model with these torques, and its split.
+    pub cost: CostParts<f64>,
+    /// Coupled trajectories with these torques.
+    pub trajectory: Trajectory,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+/// Interaction and price predictions: the vector `w` and its layout.
+#[derive(Debug, Clone)]
+struct Layout {
+    arms: usize,
+    seq: usize,
+    kind: LocalKind,
+    prices: bool,
+}
+
+impl Layout {
+    // Object-aware: [z_o1, beta_1, z_o2, beta_2, ...].
+    // Price-only: [r, sigma, z_o1, beta_1, ...] (prices zero and unused without them).
+    fn len(&self) -> usize {
+        let blocks = 2 * self.arms + if self.kind == LocalKind::PriceOnly { 2 } else { 0 };
+        blocks * self.seq
+    }
+    fn arm_base(&self, a: usize) -> usize {
+        let off = if self.kind == LocalKind::PriceOnly { 2 } else { 0 };
+        (off + 2 * a) * self.seq
+    }
+    fn z(&self, a: usize) -> std::ops::Range<usize> {
+        let b = self.arm_base(a);
+        b..b + self.seq
+    }
+    fn beta(&self, a: usize) -> std::ops::Range<usize> {
+        let b = self.arm_base(a) + self.seq;
+        b..b + self.seq
+    }
+    fn r(&self) -> std::ops::Range<usize> {
+        0..self.seq
+    }
+    fn sigma(&self) -> std::ops::Range<usize> {
+        self.seq..2 * self.seq
+    }
+    /// Whether index `i` of `w` holds a position (else a price).
+    fn position_ranges(&self) -> Vec<std::ops::Range<usize>> {
+        let mut v: Vec<_> = (0..self.arms).map(|a| self.z(a)).collect();
+        if self.kind == LocalKind::PriceOnly {
+            v.push(self.r());
+        }
+        v
+    }
+    fn price_ranges(&self) -> Vec<std::ops::Range<usize>> {
+        if !self.prices {
+            return Vec::new();
+        }
+        let mut v: Vec<_> = (0..self.arms).map(|a| self.beta(a)).collect();
+        if self.kind == LocalKind::PriceOnly {
+            v.push(self.sigma());
+        }
+        v
+    }
+}
+
+/// `K * v` for a 2x2 `K`, per two-vector of `v`, added to `out`.
+fn add_k_times(k: &[[f64; 2]; 2], v: &[f64], out: &mut [f64], sign: f64) {
+    for (o, z) in out.chunks_exact_mut(2).zip(v.chunks_exact(2)) {
+        o[0] += sign * (k[0][0] * z[0] + k[0][1] * z[1]);
+        o[1] += sign * (k[1][0] * z[0] + k[1][1] * z[1]);
+    }
+}
+
+fn inverse2(k: &[[f64; 2]; 2]) -> Option<[[f64; 2]; 2]> {
+    let det = k[0][0] * k[1][1] - k[0][1] * k[1][0];
+    if det.abs() <= 1e-300 || !det.is_finite() {
+        return None;
+    }
+    Some([[k[1][1] / det, -k[0][1] / det], [-k[1][0] / det, k[0][0] / det]])
+}
+
+/// Builds the subsystems' predictions (requests) from `w`.
+struct RequestBuilder {
+    arm_first: Vec<Vec<f64>>,
+    arm_second: Vec<Vec<f64>>,
+    object_first: Vec<f64>,
+    object_second: Vec<f64>,
+}
+
+impl RequestBuilder {
+    fn new(layout: &Layout) -> Self {
+        Self {
+            arm_first: vec![vec![0.0; layout.seq]; layout.arms],
+            arm_second: vec![vec![0.0; layout.seq]; layout.arms],
+            object_first: vec![0.0; layout.seq],
+            object_second: vec![0.0; layout.seq],
+        }
+    }
+
+    fn build(&mut self, problem: &Problem, layout: &Layout, w: &[f64]) {
+        let na = layout.arms;
+        // Totals over the arms: A = sum K_j z_oj and sum beta_j.
+        self.object_first.iter_mut().for_each(|v| *v = 0.0);
+        self.object_second.iter_mut().for_each(|v| *v = 0.0);
+        for a in 0..na {
+            add_k_times(&problem.arms[a].stiffness, &w[layout.z(a)], &mut self.object_first, 1.0);
+            if layout.prices {
+                for (o, b) in self.object_second.iter_mut().zip(&w[layout.beta(a)]) {
+                    *o += b;
+                }
+            }
+        }
+        match layout.kind {
+            LocalKind::ObjectAware => {
+                for a in 0..na {
+                    // zb_a = Kbar_a^{-1} (A - K_a z_oa); bs_a = sum - beta_a.
+                    let mut others = self.object_first.clone();
+                    add_k_times(&problem.arms[a].stiffness, &w[layout.z(a)], &mut others, -1.0);
+                    let kbar = subsystem_node::local::stiffness_without(problem, Some(a));
+                    let first = &mut self.arm_first[a];
+                    match inverse2(&kbar) {
+                        Some(inv) => {
+                            first.iter_mut().for_each(|v| *v = 0.0);
+                            add_k_times(&inv, &others, first, 1.0);
+                        }
+                        None => first.iter_mut().for_each(|v| *v = 0.0),
+                    }
+                    let second = &mut self.arm_second[a];
+                    for ((s, t), b) in second.iter_mut().zip(&self.object_second).zip(&w[layout.beta(a)]) {
+                        *s = t - b;
+                    }
+                }
+            }
+            LocalKind::PriceOnly => {
+                for a in 0..na {
+                    self.arm_first[a].copy_from_slice(&w[layout.r()]);
+                    let second = &mut self.arm_second[a];
+                    second.iter_mut().for_each(|v| *v = 0.0);
+                    if layout.prices {
+                        add_k_times(&problem.arms[a].stiffness, &w[layout.sigma()], second, 1.0);
+                    }
+                }
+            }
+        }
+    }
+
+    fn requests(&self, na: usize) -> Vec<Request<'_>> {
+        let mut v: Vec<Request<'_>> = (0..na)
+            .map(|a| Request { subsystem: Subsystem::Arm(a), first: &self.arm_first[a], second: &self.arm_second[a] })
+            .collect();
+        v.push(Request { subsystem: Subsystem::Object, first: &self.object_first, second: &self.object_second });
+        v
+    }
+}
+
+/// Anderson acceleration (type II, Walker and Ni 2011) of a fixed-point map with
+/// residual `f(w) = G(w) - w`.
+#[derive(Debug)]
+struct Anderson {
+    depth: usize,
+    dw: VecDeque<Vec<f64>>,
+    df: VecDeque<Vec<f64>>,
+    last: Option<(Vec<f64>, Vec<f64>)>,
+}
+
+impl Anderson {
+    fn new(depth: usize) -> Self {
+        Self { depth, dw: VecDeque::new(), df: VecDeque::new(), last: None }
+    }
+
+    fn next(&mut self, w: &[f64], f: &[f64], scale: &[f64]) -> Vec<f64> {
+        if let Some((lw, lf)) = self.last.take() {
+            self.dw.push_back(w.iter().zip(&lw).map(|(a, b)| a - b).collect());
+            self.df.push_back(f.iter().zip(&lf).map(|(a, b)| a - b).collect());
+            if self.dw.len() > self.depth {
+                self.dw.pop_front();
+                self.df.pop_front();
+            }
+        }
+        self.last = Some((w.to_vec(), f.to_vec()));
+        let mut out: Vec<f64> = w.iter().zip(f).map(|(a, b)| a + b).collect();
+        let m = self.df.len();
+        if m == 0 {
+            return out;
+        }
+        // min |S (f - DF gamma)| with the scaling S (positions and prices in comparable
+        // units), by QR.
+        let n = f.len();
+        let dfm = DMatrix::from_fn(n, m, |r, c| self.df[c][r] * scale[r]);
+        let rhs = DVector::from_iterator(n, f.iter().zip(scale).map(|(v, s)| v * s));
+        let qr = dfm.qr();
+        let r = qr.r();
+        let qtb = qr.q().transpose() * rhs;
+        // Drop columns that make R near singular.
+        let rmax = (0..m).fold(0.0f64, |a, i| a.max(r[(i, i)].abs()));
+        let mut gamma = DVector::zeros(m);
+        for i in (0..m).rev() {
+            if r[(i, i)].abs() <= 1e-12 * rmax {
+                gamma[i] = 0.0;
+                continue;
+            }
+            let mut s = qtb[i];
+            for j in i + 1..m {
+                s -= r[(i, j)] * gamma[j];
+            }
+            gamma[i] = s / r[(i, i)];
+        }
+        if gamma.iter().any(|g| !g.is_finite()) {
+            self.dw.clear();
+            self.df.clear();
+            return out;
+        }
+        for c in 0..m {
+            let g = gamma[c];
+            for i in 0..n {
+                out[i] -= g * (self.dw[c][i] + self.df[c][i]);
+            }
+        }
+        out
+    }
+}
+
+fn sq(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum()
+}
+
+/// Runs the coordination of `problem` over `transport` from the consistent start of
+/// SPEC §7 (interactions and prices of the coupled model at the initial guess).
+pub fn coordinate(
+    problem: &Problem,
+    transport: &mut dyn Transport,
+    options: &CoordinationOptions,
+) -> Result<CoordinationResult> {
+    options.validate()?;
+    let t0 = Instant::now();
+    let na = problem.arm_count();
+    let seq = 2 * problem.samples();
+    let method = options.method;
+    let layout = Layout { arms: na, seq, kind: method.local_kind(), prices: method.has_prices() };
+    let omega = match method {
+        Method::Anderson { omega, .. } | Method::Relaxation { omega } => omega.unwrap_or(1.0 / na as f64),
+        Method::Paper { omega } => omega.unwrap_or(1.0),
+    };
+
+    // Start: the coupled model at the initial guess.
+    let guess = initial_guess(problem);
+    let mut coupled = Ocp::new(problem, Cluster::coupled(problem));
+    coupled.check(&guess)?;
+    coupled.gradient(&guess);
+    let mut w = vec![0.0; layout.len()];
+    {
+        let sw = coupled.sweep();
+        for a in 0..na {
+            w[layout.z(a)].copy_from_slice(sw.arm_positions(a));
+            if layout.prices {
+                for (d, s) in w[layout.beta(a)].iter_mut().zip(sw.input_sensitivity(a)) {
+                    *d = -s;
+                }
+            }
+        }
+        if layout.kind == LocalKind::PriceOnly {
+            w[layout.r()].copy_from_slice(sw.object_positions());
+            if layout.prices {
+                for (d, s) in w[layout.sigma()].iter_mut().zip(sw.anchor_sensitivity()) {
+                    *d = -s;
+                }
+            }
+        }
+    }
+    // z0: each subsystem's initial position repeated.
+    let mut z0 = vec![0.0; layout.len()];
+    for a in 0..na {
+        let p0 = coupled.sweep().arm_positions(a)[..2].to_vec();
+        for c in z0[layout.z(a)].chunks_exact_mut(2) {
+            c.copy_from_slice(&p0);
+        }
+    }
+    if layout.kind == LocalKind::PriceOnly {
+        for c in z0[layout.r()].chunks_exact_mut(2) {
+            c.copy_from_slice(&problem.object.r0);
+        }
+    }
+    // Anderson's least squares weighs positions and prices by their typical size.
+    let position_ranges = layout.position_ranges();
+    let price_ranges = layout.price_ranges();
+    let rms = |ranges: &[std::ops::Range<usize>], v: &[f64]| -> f64 {
+        let (s, n) = ranges.iter().fold((0.0, 0usize), |(s, n), r| (s + sq(&v[r.clone()]), n + r.len()));
+        if n == 0 { 1.0 } else { (s / n as f64).sqrt().max(1e-12) }
+    };
+    let mut scale = vec![1.0; layout.len()];
+    {
+        let dz: Vec<f64> = w.iter().zip(&z0).map(|(a, b)| a - b).collect();
+        let zs = rms(&position_ranges, &dz).max(1e-6);
+        let bs = rms(&price_ranges, &w).max(1e-9);
+        for r in &position_ranges {
+            scale[r.clone()].iter_mut().for_each(|s| *s = 1.0 / zs);
+        }
+        for r in &price_ranges {
+            scale[r.clone()].iter_mut().for_each(|s| *s = 1.0 / bs);
+        }
+    }
+
+    let mut builder = RequestBuilder::new(&layout);
+    let mut anderson = Anderson::new(match method {
+        Method::Anderson { depth, .. } => depth,
+        _ => 0,
+    });
+    let mut history = Vec::new();
+    let mut rounds = 0usize;
+    let mut torques = guess.clone();
+    let mut f_w = vec![0.0; layout.len()];
+    let mut status = CoordinationStatus::MaxIterations;
+    let mut reason = format!("iteration budget of {} spent", options.max_iterations);
+    let mut first_error: Option<f64> = None;
+    let mut best = f64::INFINITY;
+    let mut best_at = 0usize;
+
+    for iteration in 1..=options.max_iterations {
+        let ti = Instant::now();
+        if t0.elapsed().as_secs_f64() > options.max_seconds {
+            status = CoordinationStatus::MaxTime;
+            reason = format!("wall-clock budget of {} s spent", options.max_seconds);
+            break;
+        }
+        builder.build(problem, &layout, &w);
+        let requests = builder.requests(na);
+        let responses = transport.exchange(rounds as u64 + 1, &requests)?;
+        rounds += 1;
+        check_responses(&responses, &requests, rounds as u64, seq)?;
+        // F(w).
+        for a in 0..na {
+            f_w[layout.z(a)].copy_from_slice(&responses[a].positions);
+            if layout.prices {
+                f_w[layout.beta(a)].copy_from_slice(&responses[a].price);
+            }
+            torques[a * 2 * problem.intervals..(a + 1) * 2 * problem.intervals].copy_from_slice(&responses[a].torques);
+        }
+        if layout.kind == LocalKind::PriceOnly {
+            f_w[layout.r()].copy_from_slice(&responses[na].positions);
+            if layout.prices {
+                f_w[layout.sigma()].copy_from_slice(&responses[na].price);
+            }
+        }
+        let e: Vec<f64> = f_w.iter().zip(&w).map(|(a, b)| a - b).collect();
+        // Figures.
+        let (mut ez, mut dz, mut nz) = (0.0, 0.0, 0usize);
+        for r in &position_ranges {
+            ez += sq(&e[r.clone()]);
+            dz += f_w[r.clone()].iter().zip(&z0[r.clone()]).map(|(a, b)| (a - b).powi(2)).sum::<f64>();
+            nz += r.len();
+        }
+        let nsse_z = ez / dz.max(nz as f64 * 1e-12);
+        let nsse_beta = layout.prices.then(|| {
+            let (mut eb, mut bb, mut nb) = (0.0, 0.0, 0usize);
+            for r in &price_ranges {
+                eb += sq(&e[r.clone()]);
+                bb += sq(&f_w[r.clone()]);
+                nb += r.len();
+            }
+            eb / bb.max(nb as f64 * 1e-12)
+        });
+        // Update.
+        let g: Vec<f64> = e.iter().map(|v| omega * v).collect();
+        let w_new = match method {
+            Method::Anderson { .. } => anderson.next(&w, &g, &scale),
+            _ => w.iter().zip(&g).map(|(a, b)| a + b).collect(),
+        };
+        let step = sq(&w_new.iter().zip(&w).map(|(a, b)| a - b).collect::<Vec<_>>()).sqrt() / sq(&w).sqrt().max(1.0);
+        let (cost, _) = coupled_trajectory(problem, &torques)?;
+        let local_ok = responses.iter().all(|r| r.report.status == SolveStatus::Converged);
+        let record = IterationRecord {
+            iteration,
+            nsse_z,
+            nsse_beta,
+            step,
+            cost: cost.total(),
+            inner_rounds: 1,
+            local_iterations: responses.iter().map(|r| r.report.iterations).collect(),
+            slowest_local_seconds: responses.iter().fold(0.0, |m, r| m.max(r.report.seconds)),
+            seconds: ti.elapsed().as_secs_f64(),
+        };
+        tracing::info!(
+            iteration,
+            nsse_z,
+            nsse_beta = nsse_beta.unwrap_or(f64::NAN),
+            step,
+            cost = record.cost,
+            seconds = record.seconds,
+            "coordination iteration"
+        );
+        history.push(record);
+        let error = nsse_z.max(nsse_beta.unwrap_or(0.0));
+        let start_error = *first_error.get_or_insert(error.max(1e-300));
+        if !error.is_finite() || !step.is_finite() || !cost.total().is_finite() || error > 1e6 * start_error.max(1e-12) {
+            status = CoordinationStatus::Diverged;
+            reason = format!("prediction error grew to {error:e} (started at {start_error:e})");
+            break;
+        }
+        if nsse_z <= options.tolerance && nsse_beta.unwrap_or(0.0) <= options.tolerance && step <= options.tolerance {
+            if local_ok {
+                status = CoordinationStatus::Converged;
+                reason = format!("NSSE and step at most {:e}", options.tolerance);
+                break;
+            }
+        }
+        let measure = error.max(step);
+        if measure < best {
+            best = measure;
+            best_at = iteration;
+        } else if iteration - best_at >= options.stall_iterations {
+            status = CoordinationStatus::Stalled;
+            reason = format!("no progress for {} iterations (best {best:e})", options.stall_iterations);
+            break;
+        }
+        w = w_new;
+    }
+    let (cost, trajectory) = coupled_trajectory(problem, &torques)?;
+    Ok(CoordinationResult {
+        method,
+        status,
+        reason,
+        iterations: history.len(),
+        rounds,
+        history,
+        torques,
+        cost,
+        trajectory,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+fn check_responses(responses: &[Response], requests: &[Request<'_>], round: u64, seq: usize) -> Result<()> {
+    if responses.len() != requests.len() {
+        return Err(Error::Transport {
+            subsystem: "all".into(),
+            reason: format!("expected {} responses, got {}", requests.len(), responses.len()),
+        });
+    }
+    for (r, q) in responses.iter().zip(requests) {
+        let who = q.subsystem.to_string();
+        if r.positions.len() != seq || r.price.len() != seq {
+            return Err(Error::Transport { subsystem: who, reason: "response with wrong sequence lengths".into() });
+        }
+        for (what, v) in [("positions", &r.positions), ("prices", &r.price), ("torques", &r.torques)] {
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(Error::NonFinite { subsystem: who, round, what: what.into() });
+            }
+        }
+        if r.report.status == SolveStatus::Diverged {
+            return Err(Error::NonFinite { subsystem: who, round, what: "local solve".into() });
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,120 @@
+//! The one seam between the coordination loop and the processes: a round trip of
+//! predictions to a set of subsystems and their responses. The in-process transport
+//! runs the subsystems' local problems itself (on scoped threads); the iceoryx2
+//! transport lives in the coordinator binary.
+
+use subsystem_node::local::{LocalKind, LocalProblem, Response, Subsystem};
+use subsystem_node::model::Problem;
+use subsystem_node::solver::SolverOptions;
+
+use crate::error::{Error, Result};
+
+/// Predictions for one subsystem for one round (the two sequences of
+/// `subsystem_node::local`'s table).
+#[derive(Debug, Clone, Copy)]
+pub struct Request<'a> {
+    /// Who.
+    pub subsystem: Subsystem,
+    /// First sequence (`zb_i`, `z^_i` or `A`).
+    pub first: &'a [f64],
+    /// Second sequence (`bs_i`, `beta^_oi` or `sum_j beta^_j`).
+    pub second: &'a [f64],
+}
+
+/// A round trip to the subsystems.
+pub trait Transport {
+    /// Sends round `round`'s `requests` and returns one response per request, in the
+    /// same order. An error names the subsystem at fault.
+    fn exchange(&mut self, round: u64, requests: &[Request<'_>]) -> Result<Vec<Response>>;
+
+    /// Tells every subsystem to stop (best effort).
+    fn shutdown(&mut self, _reason: &str) {}
+}
+
+/// Every subsystem's local problem in this process.
+#[derive(Debug)]
+pub struct InProcess {
+    locals: Vec<LocalProblem>,
+    threads: usize,
+}
+
+impl InProcess {
+    /// Local problems for every subsystem of `problem` (arms with `kind`).
+    pub fn new(problem: &Problem, kind: LocalKind, options: SolverOptions) -> Result<Self> {
+        let mut locals = Vec::new();
+        for a in 0..problem.arm_count() {
+            locals.push(LocalProblem::new(problem, Subsystem::Arm(a), kind, options)?);
+        }
+        locals.push(LocalProblem::new(problem, Subsystem::Object, kind, options)?);
+        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        Ok(Self { locals, threads })
+    }
+
+    /// Sets the number of worker threads (1 = sequential).
+    pub fn with_threads(mut self, threads: usize) -> Self {
+        self.threads = threads.max(1);
+        self
+    }
+
+    fn index(&self, s: Subsystem) -> Option<usize> {
+        self.locals.iter().position(|l| l.subsystem == s)
+    }
+}
+
+impl Transport for InProcess {
+    fn exchange(&mut self, _round: u64, requests: &[Request<'_>]) -> Result<Vec<Response>> {
+        let mut jobs: Vec<(usize, &Request<'_>)> = Vec::with_capacity(requests.len());
+        for (k, r) in requests.iter().enumerate() {
+            let i = self.index(r.subsystem).ok_or_else(|| Error::Transport {
+                subsystem: r.subsystem.to_string(),
+                reason: "no such subsystem in this run".into(),
+            })?;
+            jobs.push((k, r));
+            let _ = i;
+        }
+        let mut out: Vec<Option<Result<Response>>> = (0..requests.len()).map(|_| None).collect();
+        let threads = self.threads.min(requests.len()).max(1);
+        let order: Vec<usize> = requests.iter().map(|r| self.index(r.subsystem).unwrap_or(0)).collect();
+        // Hand each worker a disjoint set of local problems.
+        let mut slots: Vec<Option<&mut LocalProblem>> = self.locals.iter_mut().map(Some).collect();
+        let mut buckets: Vec<Vec<(usize, &mut LocalProblem, &Request<'_>)>> = (0..threads).map(|_| Vec::new()).collect();
+        for (n, (k, r)) in jobs.into_iter().enumerate() {
+            let Some(local) = slots[order[k]].take() else {
+                return Err(Error::Transport {
+                    subsystem: r.subsystem.to_string(),
+                    reason: "asked twice in one round".into(),
+                });
+            };
+            buckets[n % threads].push((k, local, r));
+        }
+        let results: Vec<Vec<(usize, Result<Response>)>> = if threads == 1 {
+            buckets
+                .into_iter()
+                .map(|b| b.into_iter().map(|(k, l, r)| (k, respond(l, r))).collect())
+                .collect()
+        } else {
+            std::thread::scope(|scope| {
+                let handles: Vec<_> = buckets
+                    .into_iter()
+                    .map(|b| scope.spawn(move || b.into_iter().map(|(k, l, r)| (k, respond(l, r))).collect::<Vec<_>>()))
+                    .collect();
+                handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
+            })
+        };
+        for (k, r) in results.into_iter().flatten() {
+            out[k] = Some(r);
+        }
+        out.into_iter()
+            .zip(requests)
+            .map(|(r, q)| {
+                r.unwrap_or_else(|| {
+                    Err(Error::Transport { subsystem: q.subsystem.to_string(), reason: "worker thread failed".into() })
+                })
+            })
+            .collect()
+    }
+}
+
+fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
+    local.respond(r.first, r.second).map_err(|e| Error::Local { subsystem: r.subsystem.to_string(), source: e })
+}

@@ -1,0 +1,210 @@
+//! Coordinator -> node: predictions (hot path) and `Setup` / `Shutdown` (control plane).
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
+
+use crate::{
+    check_common, check_len, control, Expected, MessageKind, ProtocolError, Shape, SubsystemId,
+    PROTOCOL_VERSION,
+};
+
+/// User header of the prediction service; the payload is `[f64]` in the crate's layout.
+#[repr(C)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct PredictionHeader {
+    /// [`PROTOCOL_VERSION`] of the sender.
+    pub protocol_version: u32,
+    /// [`MessageKind`] code: `Predict` or `Shutdown`.
+    pub kind: u32,
+    /// Session nonce, from `Setup`.
+    pub nonce: u64,
+    /// Coordination round, increasing from 0 or 1.
+    pub round: u64,
+    /// [`SubsystemId::code`] of the receiver.
+    pub subsystem: u32,
+    /// Sequences in the payload.
+    pub n_sequences: u32,
+    /// Two-vectors per sequence.
+    pub samples: u32,
+    /// Zero; makes the padding explicit.
+    pub reserved: u32,
+}
+
+/// The predictions for one subsystem and round (borrowing its payload).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction<'a> {
+    /// Session nonce.
+    pub nonce: u64,
+    /// Round.
+    pub round: u64,
+    /// Receiver.
+    pub subsystem: SubsystemId,
+    /// Shape of `data`.
+    pub shape: Shape,
+    /// `2 * n_sequences * samples` values.
+    pub data: &'a [f64],
+}
+
+/// A decoded coordinator -> node hot-path message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ToNode<'a> {
+    /// Solve against these predictions.
+    Predict(Prediction<'a>),
+    /// Stop (sent with an empty payload).
+    Shutdown {
+        /// Session nonce.
+        nonce: u64,
+        /// Round at which the coordinator stopped.
+        round: u64,
+        /// Receiver.
+        subsystem: SubsystemId,
+    },
+}
+
+impl<'a> ToNode<'a> {
+    /// The header to send with [`ToNode::payload`]; `Err(PayloadLength)` if `data` does not
+    /// have the length its shape promises.
+    pub fn header(&self) -> Result<PredictionHeader, ProtocolError> {
+        Ok(match *self {
+            ToNode::Predict(p) => {
+                check_len(p.shape, p.data)?;
+                PredictionHeader {
+                    protocol_version: PROTOCOL_VERSION,
+                    kind: MessageKind::Predict.code(),
+                    nonce: p.nonce,
+                    round: p.round,
+                    subsystem: p.subsystem.code(),
+                    n_sequences: p.shape.n_sequences,
+                    samples: p.shape.samples,
+                    reserved: 0,
+                }
+            }
+            ToNode::Shutdown {
+                nonce,
+                round,
+                subsystem,
+            } => PredictionHeader {
+                protocol_version: PROTOCOL_VERSION,
+                kind: MessageKind::Shutdown.code(),
+                nonce,
+                round,
+                subsystem: subsystem.code(),
+                ..PredictionHeader::default()
+            },
+        })
+    }
+
+    /// The payload to send (empty for `Shutdown`).
+    pub fn payload(&self) -> &'a [f64] {
+        match *self {
+            ToNode::Predict(p) => p.data,
+            ToNode::Shutdown { .. } => &[],
+        }
+    }
+
+    /// The receiver.
+    pub fn subsystem(&self) -> SubsystemId {
+        match *self {
+            ToNode::Predict(p) => p.subsystem,
+            ToNode::Shutdown { subsystem, .. } => subsystem,
+        }
+    }
+}
+
+/// Decodes a received prediction; checks version, kind, nonce, subsystem, round, shape and
+/// payload length (a `Shutdown` skips the shape checks). Never panics.
+pub fn decode<'a>(
+    header: &PredictionHeader,
+    payload: &'a [f64],
+    expected: &Expected,
+) -> Result<ToNode<'a>, ProtocolError> {
+    let kind = MessageKind::from_code(header.kind);
+    // Version first: a peer of another version may use other kind codes.
+    if header.protocol_version != PROTOCOL_VERSION {
+        return Err(ProtocolError::VersionMismatch {
+            ours: PROTOCOL_VERSION,
+            theirs: header.protocol_version,
+        });
+    }
+    let is_predict = match kind {
+        Some(MessageKind::Predict) => true,
+        Some(MessageKind::Shutdown) => false,
+        _ => {
+            return Err(ProtocolError::UnexpectedKind {
+                kind: header.kind,
+                channel: "coordinator_to_node",
+            })
+        }
+    };
+    let shape = Shape::new(header.n_sequences, header.samples);
+    check_common(
+        header.protocol_version,
+        header.nonce,
+        header.round,
+        header.subsystem,
+        shape,
+        payload.len(),
+        expected,
+        is_predict,
+    )?;
+    let subsystem = SubsystemId::from_code(header.subsystem);
+    Ok(if is_predict {
+        ToNode::Predict(Prediction {
+            nonce: header.nonce,
+            round: header.round,
+            subsystem,
+            shape,
+            data: payload,
+        })
+    } else {
+        ToNode::Shutdown {
+            nonce: header.nonce,
+            round: header.round,
+            subsystem,
+        }
+    })
+}
+
+/// Coordinator -> node, sent once after the node registered: everything the node needs to
+/// build its local problem.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Setup {
+    /// Session nonce; every hot-path message of the session carries it.
+    pub nonce: u64,
+    /// The receiver (checked by the node against its own id).
+    pub subsystem: SubsystemId,
+    /// The scenario file, verbatim.
+    pub scenario_toml: String,
+    /// Solver settings (local-problem kind, tolerances, ...), opaque to the protocol; the
+    /// node crate defines and decodes them.
+    pub settings: Vec<u8>,
+}
+
+/// Coordinator -> node: stop and exit cleanly.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shutdown {
+    /// Why, for the node's log.
+    pub reason: String,
+}
+
+/// A control-plane message to a node.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ControlToNode {
+    /// See [`Setup`].
+    Setup(Setup),
+    /// See [`Shutdown`].
+    Shutdown(Shutdown),
+}
+
+impl ControlToNode {
+    /// Encodes with the version prefix (see [`crate::control`]).
+    pub fn encode(&self) -> Result<Vec<u8>, ProtocolError> {
+        control::encode(self)
+    }
+
+    /// Decodes bytes from the wire; `Err` (never a panic) on garbage, trailing bytes or
+    /// another protocol version.
+    pub fn decode(bytes: &[u8]) -> Result<Self, ProtocolError> {
+        control::decode(bytes)
+    }
+}

@@ -1,0 +1,212 @@
+//! The one error type of the protocol crate.
+
+use crate::naming::SubsystemId;
+
+/// Everything that can go wrong on the wire: bad names, bad messages, transport failures.
+///
+/// Decoders return these instead of panicking; each variant says when it happens.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum ProtocolError {
+    /// A run id was empty, too long or contained a character other than an ASCII
+    /// letter, digit, `-` or `_`.
+    #[error("invalid run id {text:?}: {reason}")]
+    InvalidRunId {
+        /// The rejected text.
+        text: String,
+        /// What is wrong with it.
+        reason: &'static str,
+    },
+
+    /// A subsystem name was neither `object` nor `arm-<i>` with `i >= 1`.
+    #[error("invalid subsystem {text:?}: expected \"object\" or \"arm-<i>\" with i >= 1")]
+    InvalidSubsystem {
+        /// The rejected text.
+        text: String,
+    },
+
+    /// A header carried a subsystem code that does not fit in the encoding (never happens for
+    /// codes produced by [`SubsystemId::code`]).
+    #[error("invalid subsystem code {code}")]
+    InvalidSubsystemCode {
+        /// The code found in the header.
+        code: u32,
+    },
+
+    /// The peer speaks another protocol version (checked in every header, in every control
+    /// message and at registration).
+    #[error("protocol version mismatch: this process speaks version {ours}, the peer sent version {theirs}")]
+    VersionMismatch {
+        /// `crate::PROTOCOL_VERSION` of this process.
+        ours: u32,
+        /// The version found in the message.
+        theirs: u32,
+    },
+
+    /// A header's `kind` field is not a known [`crate::MessageKind`] or is not allowed on
+    /// this channel (e.g. a `Response` on the coordinator-to-node channel).
+    #[error("unexpected message kind {kind} on channel {channel}")]
+    UnexpectedKind {
+        /// The raw kind found in the header.
+        kind: u32,
+        /// The channel the message arrived on.
+        channel: &'static str,
+    },
+
+    /// A response carried a solve status code that is not a known [`crate::SolveStatus`].
+    #[error("unknown solve status code {code}")]
+    UnknownStatus {
+        /// The raw status found in the header.
+        code: u32,
+    },
+
+    /// The message belongs to another session: its nonce is not the one given in `Setup`.
+    #[error("nonce mismatch: expected {expected:#018x}, got {got:#018x}")]
+    NonceMismatch {
+        /// The session nonce the receiver knows.
+        expected: u64,
+        /// The nonce found in the message.
+        got: u64,
+    },
+
+    /// The message is for another round than the one the receiver waits for (a late answer
+    /// from an earlier round is the usual cause).
+    #[error("round mismatch: expected {expected}, got {got}")]
+    RoundMismatch {
+        /// The round the receiver accepts (exact, or the lowest acceptable).
+        expected: u64,
+        /// The round found in the message.
+        got: u64,
+    },
+
+    /// The message names another subsystem than the channel it arrived on.
+    #[error("subsystem mismatch: expected {expected}, got {got}")]
+    SubsystemMismatch {
+        /// The subsystem of the channel.
+        expected: SubsystemId,
+        /// The subsystem found in the header.
+        got: SubsystemId,
+    },
+
+    /// The header's `n_sequences`/`samples` are not the counts the receiver expects.
+    #[error("shape mismatch from {subsystem}: expected {expected_sequences} sequences x {expected_samples} samples, header says {got_sequences} x {got_samples}")]
+    ShapeMismatch {
+        /// The sender.
+        subsystem: SubsystemId,
+        /// Expected number of sequences.
+        expected_sequences: u32,
+        /// Expected samples per sequence.
+        expected_samples: u32,
+        /// `n_sequences` of the header.
+        got_sequences: u32,
+        /// `samples` of the header.
+        got_samples: u32,
+    },
+
+    /// The payload length is not `2 * n_sequences * samples` (or that product overflows).
+    #[error("payload length mismatch: header promises {expected} f64 values, payload has {got}")]
+    PayloadLength {
+        /// `2 * n_sequences * samples` from the header (saturated on overflow).
+        expected: usize,
+        /// The actual slice length.
+        got: usize,
+    },
+
+    /// A message to send is larger than the slice capacity fixed when the port was created.
+    #[error("message of {len} f64 values exceeds the capacity {capacity} of service {service}")]
+    PayloadTooLarge {
+        /// The service the message was for.
+        service: String,
+        /// The message length.
+        len: usize,
+        /// `initial_max_slice_len` of the publisher.
+        capacity: usize,
+    },
+
+    /// A control message could not be bincode-encoded (should not happen for our types).
+    #[error("cannot encode control message: {0}")]
+    Encode(String),
+
+    /// Control-plane bytes could not be decoded: truncated, garbage, trailing bytes, or an
+    /// unknown variant.
+    #[error("cannot decode control message: {0}")]
+    Decode(String),
+
+    /// A `Register` arrived on the channel of another subsystem.
+    #[error("registration on the channel of {channel} claims to be {claimed}")]
+    RegistrationMismatch {
+        /// The subsystem whose channel carried the message.
+        channel: SubsystemId,
+        /// The subsystem named in the message.
+        claimed: SubsystemId,
+    },
+
+    /// A link was asked about a subsystem it was not created for.
+    #[error("subsystem {0} is not part of this run")]
+    UnknownSubsystem(SubsystemId),
+
+    /// A subsystem appears twice in the list given to the coordinator link.
+    #[error("subsystem {0} listed twice")]
+    DuplicateSubsystem(SubsystemId),
+
+    /// An iceoryx2 call failed; `what` names the operation and the service.
+    #[error("iceoryx2: {what}: {message}")]
+    Ipc {
+        /// The operation and the service, e.g. `create publisher for armada/r1/node_to_coordinator/arm-1`.
+        what: String,
+        /// iceoryx2's error, rendered.
+        message: String,
+    },
+
+    /// A node could not open the services of its run before its deadline: the coordinator
+    /// is not up (or uses another run id).
+    #[error("service {service} did not appear within {waited_ms} ms (is the coordinator of this run up?)")]
+    OpenTimeout {
+        /// The service that was not there.
+        service: String,
+        /// How long the node tried.
+        waited_ms: u128,
+    },
+
+    /// The coordinator did not receive all registrations before its deadline.
+    #[error("registration timed out; missing: {missing:?}")]
+    RegistrationTimeout {
+        /// Subsystems that did not register.
+        missing: Vec<SubsystemId>,
+    },
+
+    /// A node process of the run died (found dead by iceoryx2's liveness scan).
+    #[error("node process of {0} died")]
+    NodeDied(SubsystemId),
+
+    /// SIGINT or SIGTERM arrived while waiting.
+    #[error("termination requested by signal while waiting")]
+    Interrupted,
+
+    /// Cleanup was asked for a run that still has live iceoryx2 nodes.
+    #[error("run {run} still has {alive} live iceoryx2 node(s); refusing to remove its files")]
+    RunStillAlive {
+        /// The run id.
+        run: String,
+        /// Live nodes found.
+        alive: usize,
+    },
+
+    /// A file of the run could not be listed or removed during cleanup.
+    #[error("cleanup of {path}: {message}")]
+    Cleanup {
+        /// The file or directory.
+        path: String,
+        /// The I/O error, rendered.
+        message: String,
+    },
+}
+
+impl ProtocolError {
+    /// Wraps an iceoryx2 error with the operation that failed.
+    pub(crate) fn ipc(what: impl Into<String>, err: impl core::fmt::Debug) -> Self {
+        ProtocolError::Ipc {
+            what: what.into(),
+            message: format!("{err:?}"),
+        }
+    }
+}

@@ -1,0 +1,480 @@
+//! Names, encode/decode round trips, and every decoder's rejections.
+
+use protocol::{
+    coordinator_to_node, node_to_coordinator, service_name, Channel, ControlToCoordinator,
+    ControlToNode, Expected, MessageKind, Prediction, ProtocolError, Register, Response, RoundRule,
+    RunId, Setup, Shape, Shutdown, SolveStatus, SolveSummary, SubsystemId, ToNode,
+    PROTOCOL_VERSION,
+};
+
+fn arm(i: u32) -> SubsystemId {
+    SubsystemId::arm(i).unwrap()
+}
+
+#[test]
+fn subsystem_names_round_trip_and_errors_name_the_text() {
+    for s in [SubsystemId::Object, arm(1), arm(64)] {
+        assert_eq!(s.to_string().parse::<SubsystemId>().unwrap(), s);
+        assert_eq!(SubsystemId::from_code(s.code()), s);
+    }
+    assert_eq!(arm(3).to_string(), "arm-3");
+    assert_eq!(SubsystemId::Object.to_string(), "object");
+    for bad in [
+        "arm-0",
+        "arm-01",
+        "arm-",
+        "arm-x",
+        "Arm-1",
+        "objects",
+        "",
+        "arm--1",
+        "arm-+1",
+        "arm-99999999999",
+    ] {
+        let err = bad.parse::<SubsystemId>().unwrap_err();
+        assert_eq!(err, ProtocolError::InvalidSubsystem { text: bad.into() });
+        assert!(err.to_string().contains(&format!("{bad:?}")));
+    }
+    assert!(SubsystemId::arm(0).is_err());
+}
+
+#[test]
+fn run_ids_are_validated() {
+    for ok in ["a", "run-1_B", &"x".repeat(32)] {
+        assert_eq!(RunId::new(ok).unwrap().as_str(), ok);
+    }
+    for bad in ["", "a b", "a/b", "a.b", "é", &"x".repeat(33)] {
+        let err = RunId::new(bad).unwrap_err();
+        assert!(
+            matches!(err, ProtocolError::InvalidRunId { ref text, .. } if text == bad),
+            "{err}"
+        );
+    }
+    let a = RunId::fresh();
+    let b = RunId::fresh();
+    assert_ne!(a, b);
+    assert_eq!(RunId::new(a.as_str()).unwrap(), a);
+}
+
+#[test]
+fn prefixes_are_prefix_free_and_names_fit_iceoryx2() {
+    let a = RunId::new("a").unwrap();
+    let ab = RunId::new("a_b").unwrap();
+    assert!(!ab.prefix().starts_with(&a.prefix()));
+    assert!(!a.prefix().starts_with(&ab.prefix()));
+    let long = RunId::new(&"z".repeat(32)).unwrap();
+    let config = protocol::run_config(&long);
+    assert_eq!(config.global.prefix.to_string(), long.prefix());
+    let name = service_name(&long, Channel::ControlToCoordinator, &arm(4_000_000_000));
+    assert!(iceoryx2::prelude::ServiceName::new(&name).is_ok(), "{name}");
+    assert_eq!(
+        service_name(&a, Channel::NodeToCoordinator, &SubsystemId::Object),
+        "armada/a/node_to_coordinator/object"
+    );
+}
+
+const NONCE: u64 = 0xfeed_beef;
+
+fn expected(subsystem: SubsystemId, round: RoundRule, shape: Shape) -> Expected {
+    Expected {
+        nonce: NONCE,
+        subsystem,
+        round,
+        shape,
+    }
+}
+
+#[test]
+fn prediction_round_trip_and_rejections() {
+    let shape = Shape::new(2, 3);
+    let data: Vec<f64> = (0..12).map(f64::from).collect();
+    let msg = ToNode::Predict(Prediction {
+        nonce: NONCE,
+        round: 5,
+        subsystem: arm(2),
+        shape,
+        data: &data,
+    });
+    let header = msg.header().unwrap();
+    assert_eq!(header.kind, MessageKind::Predict.code());
+    let exp = expected(arm(2), RoundRule::Exactly(5), shape);
+    assert_eq!(
+        coordinator_to_node::decode(&header, &data, &exp).unwrap(),
+        msg
+    );
+    assert!(coordinator_to_node::decode(
+        &header,
+        &data,
+        &expected(arm(2), RoundRule::AtLeast(5), shape)
+    )
+    .is_ok());
+
+    let bad = |h: protocol::PredictionHeader, payload: &[f64], e: &Expected| {
+        coordinator_to_node::decode(&h, payload, e).unwrap_err()
+    };
+    let h = protocol::PredictionHeader {
+        protocol_version: 99,
+        ..header
+    };
+    assert_eq!(
+        bad(h, &data, &exp),
+        ProtocolError::VersionMismatch {
+            ours: PROTOCOL_VERSION,
+            theirs: 99
+        }
+    );
+    let h = protocol::PredictionHeader {
+        kind: MessageKind::Response.code(),
+        ..header
+    };
+    assert!(matches!(
+        bad(h, &data, &exp),
+        ProtocolError::UnexpectedKind { kind: 3, .. }
+    ));
+    let h = protocol::PredictionHeader { kind: 77, ..header };
+    assert!(matches!(
+        bad(h, &data, &exp),
+        ProtocolError::UnexpectedKind { kind: 77, .. }
+    ));
+    let h = protocol::PredictionHeader { nonce: 1, ..header };
+    assert_eq!(
+        bad(h, &data, &exp),
+        ProtocolError::NonceMismatch {
+            expected: NONCE,
+            got: 1
+        }
+    );
+    let h = protocol::PredictionHeader { round: 4, ..header };
+    assert_eq!(
+        bad(h, &data, &exp),
+        ProtocolError::RoundMismatch {
+            expected: 5,
+            got: 4
+        }
+    );
+    assert_eq!(
+        bad(h, &data, &expected(arm(2), RoundRule::AtLeast(5), shape)),
+        ProtocolError::RoundMismatch {
+            expected: 5,
+            got: 4
+        }
+    );
+    let h = protocol::PredictionHeader {
+        subsystem: 0,
+        ..header
+    };
+    assert_eq!(
+        bad(h, &data, &exp),
+        ProtocolError::SubsystemMismatch {
+            expected: arm(2),
+            got: SubsystemId::Object
+        }
+    );
+    let h = protocol::PredictionHeader {
+        n_sequences: 3,
+        ..header
+    };
+    assert!(matches!(
+        bad(h, &data, &exp),
+        ProtocolError::ShapeMismatch {
+            got_sequences: 3,
+            ..
+        }
+    ));
+    let h = protocol::PredictionHeader {
+        samples: 2,
+        ..header
+    };
+    assert!(matches!(
+        bad(h, &data, &exp),
+        ProtocolError::ShapeMismatch { got_samples: 2, .. }
+    ));
+    assert_eq!(
+        bad(header, &data[..11], &exp),
+        ProtocolError::PayloadLength {
+            expected: 12,
+            got: 11
+        }
+    );
+    let huge = protocol::PredictionHeader {
+        n_sequences: u32::MAX,
+        samples: u32::MAX,
+        ..header
+    };
+    let exp_huge = expected(
+        arm(2),
+        RoundRule::Exactly(5),
+        Shape::new(u32::MAX, u32::MAX),
+    );
+    assert!(matches!(
+        bad(huge, &data, &exp_huge),
+        ProtocolError::PayloadLength { .. }
+    ));
+
+    // Sending side: data must match its shape.
+    let wrong = ToNode::Predict(Prediction {
+        nonce: NONCE,
+        round: 5,
+        subsystem: arm(2),
+        shape,
+        data: &data[..3],
+    });
+    assert_eq!(
+        wrong.header().unwrap_err(),
+        ProtocolError::PayloadLength {
+            expected: 12,
+            got: 3
+        }
+    );
+}
+
+#[test]
+fn hot_shutdown_round_trip() {
+    let msg = ToNode::Shutdown {
+        nonce: NONCE,
+        round: 9,
+        subsystem: SubsystemId::Object,
+    };
+    let header = msg.header().unwrap();
+    assert!(msg.payload().is_empty());
+    // Shape is not checked for a Shutdown; nonce and subsystem are.
+    let exp = expected(
+        SubsystemId::Object,
+        RoundRule::AtLeast(0),
+        Shape::new(65, 801),
+    );
+    assert_eq!(
+        coordinator_to_node::decode(&header, &[], &exp).unwrap(),
+        msg
+    );
+    let exp = expected(arm(1), RoundRule::AtLeast(0), Shape::new(65, 801));
+    assert!(matches!(
+        coordinator_to_node::decode(&header, &[], &exp),
+        Err(ProtocolError::SubsystemMismatch { .. })
+    ));
+}
+
+fn summary() -> SolveSummary {
+    SolveSummary {
+        local_cost: 1.5,
+        iterations: 12,
+        status: SolveStatus::MaxIterations,
+        gradient_norm: 1e-4,
+        solve_seconds: 0.25,
+    }
+}
+
+#[test]
+fn response_round_trip_and_rejections() {
+    let shape = Shape::new(65, 801);
+    let data = vec![0.5; 2 * 65 * 801];
+    let msg = Response {
+        nonce: NONCE,
+        round: 3,
+        subsystem: SubsystemId::Object,
+        shape,
+        summary: summary(),
+        data: &data,
+    };
+    let header = msg.header().unwrap();
+    let exp = expected(SubsystemId::Object, RoundRule::Exactly(3), shape);
+    assert_eq!(
+        node_to_coordinator::decode(&header, &data, &exp).unwrap(),
+        msg
+    );
+
+    let bad = |h: protocol::ResponseHeader, payload: &[f64]| {
+        node_to_coordinator::decode(&h, payload, &exp).unwrap_err()
+    };
+    use protocol::ResponseHeader as H;
+    assert_eq!(
+        bad(
+            H {
+                protocol_version: 0,
+                ..header
+            },
+            &data
+        ),
+        ProtocolError::VersionMismatch {
+            ours: PROTOCOL_VERSION,
+            theirs: 0
+        }
+    );
+    assert!(matches!(
+        bad(
+            H {
+                kind: MessageKind::Predict.code(),
+                ..header
+            },
+            &data
+        ),
+        ProtocolError::UnexpectedKind { kind: 1, .. }
+    ));
+    assert_eq!(
+        bad(H { nonce: 2, ..header }, &data),
+        ProtocolError::NonceMismatch {
+            expected: NONCE,
+            got: 2
+        }
+    );
+    assert_eq!(
+        bad(H { round: 4, ..header }, &data),
+        ProtocolError::RoundMismatch {
+            expected: 3,
+            got: 4
+        }
+    );
+    assert_eq!(
+        bad(
+            H {
+                subsystem: 7,
+                ..header
+            },
+            &data
+        ),
+        ProtocolError::SubsystemMismatch {
+            expected: SubsystemId::Object,
+            got: arm(7)
+        }
+    );
+    assert!(matches!(
+        bad(
+            H {
+                n_sequences: 64,
+                ..header
+            },
+            &data
+        ),
+        ProtocolError::ShapeMismatch { .. }
+    ));
+    assert_eq!(
+        bad(header, &data[1..]),
+        ProtocolError::PayloadLength {
+            expected: data.len(),
+            got: data.len() - 1
+        }
+    );
+    assert_eq!(
+        bad(
+            H {
+                status: 0,
+                ..header
+            },
+            &data
+        ),
+        ProtocolError::UnknownStatus { code: 0 }
+    );
+    for s in [
+        SolveStatus::Converged,
+        SolveStatus::MaxIterations,
+        SolveStatus::MaxTime,
+        SolveStatus::Stalled,
+        SolveStatus::Failed,
+    ] {
+        assert_eq!(SolveStatus::from_code(s.code()).unwrap(), s);
+    }
+}
+
+#[test]
+fn control_round_trips() {
+    let setup = ControlToNode::Setup(Setup {
+        nonce: NONCE,
+        subsystem: arm(3),
+        scenario_toml: "[arms]\ncount = 3\n".into(),
+        settings: vec![1, 2, 3],
+    });
+    assert_eq!(
+        ControlToNode::decode(&setup.encode().unwrap()).unwrap(),
+        setup
+    );
+    let shutdown = ControlToNode::Shutdown(Shutdown {
+        reason: "done".into(),
+    });
+    assert_eq!(
+        ControlToNode::decode(&shutdown.encode().unwrap()).unwrap(),
+        shutdown
+    );
+    let register = ControlToCoordinator::Register(Register::new(SubsystemId::Object));
+    assert_eq!(
+        ControlToCoordinator::decode(&register.encode().unwrap()).unwrap(),
+        register
+    );
+}
+
+#[test]
+fn control_decoders_reject_bad_input() {
+    let bytes = ControlToNode::Shutdown(Shutdown {
+        reason: "done".into(),
+    })
+    .encode()
+    .unwrap();
+    // Another protocol version: the error names both.
+    let mut other = bytes.clone();
+    other[0] = (PROTOCOL_VERSION + 1) as u8; // small varints are one byte
+    let err = ControlToNode::decode(&other).unwrap_err();
+    assert_eq!(
+        err,
+        ProtocolError::VersionMismatch {
+            ours: PROTOCOL_VERSION,
+            theirs: PROTOCOL_VERSION + 1
+        }
+    );
+    assert!(err
+        .to_string()
+        .contains(&format!("version {}", PROTOCOL_VERSION + 1)));
+    // Truncated, trailing, empty, unknown variant.
+    assert!(matches!(
+        ControlToNode::decode(&bytes[..bytes.len() - 1]),
+        Err(ProtocolError::Decode(_))
+    ));
+    let mut trailing = bytes.clone();
+    trailing.push(0);
+    assert!(matches!(
+        ControlToNode::decode(&trailing),
+        Err(ProtocolError::Decode(_))
+    ));
+    assert!(matches!(
+        ControlToNode::decode(&[]),
+        Err(ProtocolError::Decode(_))
+    ));
+    assert!(matches!(
+        ControlToCoordinator::decode(&[PROTOCOL_VERSION as u8, 9]),
+        Err(ProtocolError::Decode(_))
+    ));
+    // A length prefix far beyond the data must not allocate or panic.
+    let mut huge = vec![PROTOCOL_VERSION as u8, 1, 0xfd];
+    huge.extend_from_slice(&u64::MAX.to_le_bytes());
+    assert!(matches!(
+        ControlToNode::decode(&huge),
+        Err(ProtocolError::Decode(_))
+    ));
+}
+
+#[test]
+fn registration_checks_version_and_channel() {
+    let ok = Register::new(arm(1));
+    assert!(ok.validate(arm(1)).is_ok());
+    let old = Register {
+        protocol_version: 0,
+        ..ok
+    };
+    let err = old.validate(arm(1)).unwrap_err();
+    assert_eq!(
+        err,
+        ProtocolError::VersionMismatch {
+            ours: PROTOCOL_VERSION,
+            theirs: 0
+        }
+    );
+    assert!(err
+        .to_string()
+        .contains(&format!("speaks version {PROTOCOL_VERSION}")));
+    assert!(err.to_string().contains("sent version 0"));
+    assert_eq!(
+        ok.validate(arm(2)).unwrap_err(),
+        ProtocolError::RegistrationMismatch {
+            channel: arm(2),
+            claimed: arm(1)
+        }
+    );
+}
