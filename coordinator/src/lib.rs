@@ -5,6 +5,7 @@
 pub mod centralized;
 pub mod coordination;
 pub mod error;
+pub mod report;
 pub mod transport;
 
 pub use error::{Error, Result};

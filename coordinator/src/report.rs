@@ -1,0 +1,196 @@
+//! `result.json`: what a run computed, in one serde type shared by every binary.
+//! Non-finite numbers are written as `null` (serde_json's rule), never as NaN.
+
+use serde::{Deserialize, Serialize};
+use subsystem_node::model::Problem;
+use subsystem_node::sweep::CostParts;
+use subsystem_node::trajectory::Trajectory;
+
+use crate::centralized::{CentralizedSolution, Conditioning};
+use crate::coordination::{CoordinationResult, IterationRecord};
+
+/// `J` split as SPEC §6.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CostSplit {
+    /// `sum_i J_i`.
+    pub arms: f64,
+    /// `J_o`.
+    pub object: f64,
+}
+
+impl From<CostParts<f64>> for CostSplit {
+    fn from(c: CostParts<f64>) -> Self {
+        Self { arms: c.arms, object: c.object }
+    }
+}
+
+/// One process of a run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ProcessInfo {
+    /// `coordinator`, `arm-1`, ..., `object`.
+    pub name: String,
+    /// OS process id.
+    pub pid: u32,
+}
+
+/// The centralised solve as reported beside a hierarchical run, or alone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CentralizedSummary {
+    /// `converged`, `max_iterations`, `stalled`, ...
+    pub status: String,
+    /// Newton iterations.
+    pub iterations: usize,
+    /// `J`.
+    pub cost: f64,
+    /// Gradient norm at the solution.
+    pub gradient_norm: f64,
+    /// Last relative Newton step.
+    pub newton_step: f64,
+    /// Hessian eigenvalue range at the solution.
+    pub conditioning: Option<Conditioning>,
+    /// Wall time (s).
+    pub seconds: f64,
+}
+
+impl From<&CentralizedSolution> for CentralizedSummary {
+    fn from(s: &CentralizedSolution) -> Self {
+        Self {
+            status: status_name(&s.report.status),
+            iterations: s.report.iterations,
+            cost: s.cost.total(),
+            gradient_norm: s.report.gradient_norm,
+            newton_step: s.report.last_step,
+            conditioning: s.conditioning,
+            seconds: s.seconds,
+        }
+    }
+}
+
+fn status_name<T: Serialize>(s: &T) -> String {
+    serde_json::to_value(s).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
+}
+
+/// The content of `result.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunResult {
+    /// Scenario name.
+    pub scenario: String,
+    /// `centralized`, `anderson`, `relaxation`, `paper`, ...
+    pub method: String,
+    /// Whether the run met its stopping test.
+    pub converged: bool,
+    /// How it ended (`converged`, `max_iterations`, `diverged`, `stalled`, `max_time`).
+    pub status: String,
+    /// Why, in a sentence.
+    pub reason: String,
+    /// Outer iterations (Newton iterations for the centralised solve).
+    pub iterations: usize,
+    /// `J` of the result's torques on the coupled model.
+    pub cost: f64,
+    /// Its split.
+    pub cost_split: CostSplit,
+    /// `J` of the in-process centralised solve, beside a hierarchical run.
+    pub centralized_cost: Option<f64>,
+    /// `(cost - centralized_cost) / centralized_cost`.
+    pub relative_gap: Option<f64>,
+    /// Largest feed-forward torque difference from the centralised solution (N m).
+    pub max_torque_difference: Option<f64>,
+    /// Per arm, per interval, `[tau1, tau2]` feed-forward.
+    pub torques: Vec<Vec<[f64; 2]>>,
+    /// Per arm, motor torque at grid points `j = 0 .. Nf-1`.
+    pub motor_torques: Vec<Vec<[f64; 2]>>,
+    /// Object position at grid points `j = 0 .. Nf`.
+    pub object_positions: Vec<[f64; 2]>,
+    /// Per arm, `[q1, q2]` at grid points `j = 0 .. Nf`.
+    pub arm_angles: Vec<Vec<[f64; 2]>>,
+    /// Per outer iteration (empty for the centralised solve).
+    pub history: Vec<IterationRecord>,
+    /// Exchanges with the subsystems in all.
+    pub rounds: usize,
+    /// The processes of the run (empty in-process).
+    pub processes: Vec<ProcessInfo>,
+    /// The centralised solve (alone or beside the hierarchical run).
+    pub centralized: Option<CentralizedSummary>,
+    /// Wall time of the run (s).
+    pub wall_seconds: f64,
+}
+
+fn per_arm(problem: &Problem, tau: &[f64]) -> Vec<Vec<[f64; 2]>> {
+    let two_n = 2 * problem.intervals;
+    tau.chunks(two_n).map(|c| c.chunks_exact(2).map(|p| [p[0], p[1]]).collect()).collect()
+}
+
+impl RunResult {
+    fn base(problem: &Problem, method: &str, tau: &[f64], cost: CostParts<f64>, traj: &Trajectory) -> Self {
+        Self {
+            scenario: problem.scenario.name.clone(),
+            method: method.into(),
+            converged: false,
+            status: String::new(),
+            reason: String::new(),
+            iterations: 0,
+            cost: cost.total(),
+            cost_split: cost.into(),
+            centralized_cost: None,
+            relative_gap: None,
+            max_torque_difference: None,
+            torques: per_arm(problem, tau),
+            motor_torques: traj.motor_torques.clone(),
+            object_positions: traj.object_positions.clone(),
+            arm_angles: traj.arm_angles.clone(),
+            history: Vec::new(),
+            rounds: 0,
+            processes: Vec::new(),
+            centralized: None,
+            wall_seconds: 0.0,
+        }
+    }
+
+    /// The result of a centralised solve.
+    pub fn from_centralized(problem: &Problem, s: &CentralizedSolution) -> Self {
+        let mut r = Self::base(problem, "centralized", &s.torques, s.cost, &s.trajectory);
+        r.status = status_name(&s.report.status);
+        r.converged = r.status == "converged";
+        r.reason = match s.conditioning {
+            Some(c) => format!(
+                "Newton {}: step {:.1e}, gradient {:.1e}; Hessian eigenvalues {:.3e} .. {:.3e}",
+                r.status, s.report.last_step, s.report.gradient_norm, c.min_eigenvalue, c.max_eigenvalue
+            ),
+            None => format!("Newton {}: step {:.1e}, gradient {:.1e}", r.status, s.report.last_step, s.report.gradient_norm),
+        };
+        r.iterations = s.report.iterations;
+        r.centralized = Some(s.into());
+        r.wall_seconds = s.seconds;
+        r
+    }
+
+    /// The result of a coordination run.
+    pub fn from_coordination(problem: &Problem, c: &CoordinationResult) -> Self {
+        let mut r = Self::base(problem, c.method.name(), &c.torques, c.cost, &c.trajectory);
+        r.status = status_name(&c.status);
+        r.converged = r.status == "converged";
+        r.reason = c.reason.clone();
+        r.iterations = c.iterations;
+        r.history = c.history.clone();
+        r.rounds = c.rounds;
+        r.wall_seconds = c.seconds;
+        r
+    }
+
+    /// Adds the centralised solve beside a hierarchical result.
+    pub fn with_centralized(mut self, problem: &Problem, s: &CentralizedSolution) -> Self {
+        let _ = problem;
+        self.centralized_cost = Some(s.cost.total());
+        self.relative_gap = Some((self.cost - s.cost.total()) / s.cost.total().abs().max(1e-300));
+        let mine: Vec<f64> = self.torques.iter().flatten().flatten().copied().collect();
+        self.max_torque_difference =
+            Some(mine.iter().zip(&s.torques).fold(0.0f64, |m, (a, b)| m.max((a - b).abs())));
+        self.centralized = Some(s.into());
+        self
+    }
+
+    /// Pretty JSON.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+    }
+}

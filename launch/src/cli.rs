@@ -1,0 +1,207 @@
+//! Command line of `launch`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use coordinator::centralized::{default_options, gradient_options, solve_centralized};
+use coordinator::coordination::{coordinate, CoordinationOptions, Method};
+use coordinator::report::RunResult;
+use coordinator::transport::InProcess;
+use subsystem_node::local::default_options as local_options;
+use subsystem_node::model::Problem;
+
+use crate::common::{load_scenario, write_output};
+
+/// armada: hierarchical optimal control of multiple-arm robots (Sadati and Babazadeh,
+/// IFAC 2005), with prices, verified against the centralised optimum.
+#[derive(Debug, Parser)]
+#[command(name = "launch", version, about, args_conflicts_with_subcommands = true)]
+pub struct Cli {
+    /// Print nothing but errors.
+    #[arg(long, global = true)]
+    pub quiet: bool,
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    /// Arguments of the default subcommand, `run`.
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Runs the hierarchical coordination (the default).
+    Run(RunArgs),
+    /// Solves the whole problem in one process (the reference).
+    Centralized(CentralizedArgs),
+    /// Prints a built-in scenario as TOML (every number explicit).
+    Scenario {
+        /// Built-in name: dual-arm, dual-arm-paper, ring-N.
+        name: String,
+    },
+}
+
+/// Coordination methods (SPEC §7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// Anderson acceleration of the damped map, object-aware local problems (default).
+    Anderson,
+    /// Damped fixed-point iteration, object-aware local problems.
+    Relaxation,
+    /// The paper's scheme: prices fixed at zero (consistent, not optimal).
+    Paper,
+}
+
+/// Where the subsystems run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TransportArg {
+    /// One process per subsystem over iceoryx2 shared memory (default).
+    Iceoryx2,
+    /// Every subsystem in this process (threads).
+    InProcess,
+}
+
+/// Arguments of `launch run`.
+#[derive(Debug, Args, Clone)]
+pub struct RunArgs {
+    /// A built-in scenario (dual-arm, dual-arm-paper, ring-N) or a TOML file.
+    #[arg(default_value = "dual-arm")]
+    pub scenario: String,
+    /// Coordination method.
+    #[arg(long, value_enum, default_value_t = MethodArg::Anderson)]
+    pub method: MethodArg,
+    /// Anderson history depth.
+    #[arg(long, default_value_t = 10)]
+    pub depth: usize,
+    /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
+    #[arg(long)]
+    pub omega: Option<f64>,
+    /// Stopping tolerance on NSSE and step.
+    #[arg(long, default_value_t = 1e-12)]
+    pub tolerance: f64,
+    /// Outer iteration budget.
+    #[arg(long, default_value_t = 500)]
+    pub max_iterations: usize,
+    /// Wall-clock budget (s).
+    #[arg(long, default_value_t = 600.0)]
+    pub max_seconds: f64,
+    /// Where the subsystems run.
+    #[arg(long, value_enum, default_value_t = TransportArg::Iceoryx2)]
+    pub transport: TransportArg,
+    /// Output folder for result.json.
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+}
+
+/// Arguments of `launch centralized`.
+#[derive(Debug, Args)]
+pub struct CentralizedArgs {
+    /// A built-in scenario (dual-arm, dual-arm-paper, ring-N) or a TOML file.
+    #[arg(default_value = "dual-arm")]
+    pub scenario: String,
+    /// Use the paper's fixed-step gradient method with this step size instead of Newton.
+    #[arg(long)]
+    pub gradient_step: Option<f64>,
+    /// Iteration budget.
+    #[arg(long)]
+    pub max_iterations: Option<usize>,
+    /// Output folder for result.json.
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+}
+
+impl RunArgs {
+    /// The coordination options these arguments select.
+    pub fn options(&self) -> CoordinationOptions {
+        let method = match self.method {
+            MethodArg::Anderson => Method::Anderson { depth: self.depth, omega: self.omega },
+            MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
+            MethodArg::Paper => Method::Paper { omega: self.omega },
+        };
+        CoordinationOptions {
+            method,
+            tolerance: self.tolerance,
+            max_iterations: self.max_iterations,
+            max_seconds: self.max_seconds,
+            ..CoordinationOptions::default()
+        }
+    }
+}
+
+/// Runs the parsed command line.
+pub fn run(cli: Cli) -> Result<ExitCode> {
+    let quiet = cli.quiet;
+    match cli.command {
+        Some(Command::Centralized(args)) => centralized(args, quiet),
+        Some(Command::Scenario { name }) => {
+            let s = subsystem_node::scenario::builtin(&name)?;
+            print!("{}", s.to_toml()?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(Command::Run(args)) => run_hierarchical(args, quiet),
+        None => run_hierarchical(cli.run, quiet),
+    }
+}
+
+fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
+    let scenario = load_scenario(&args.scenario)?;
+    let problem = Problem::new(&scenario);
+    let mut options = match args.gradient_step {
+        Some(step) => gradient_options(step, 1e-12, 100_000),
+        None => default_options(),
+    };
+    if let Some(m) = args.max_iterations {
+        options.max_iterations = m;
+    }
+    let solution = solve_centralized(&problem, None, &options).context("centralised solve")?;
+    let result = RunResult::from_centralized(&problem, &solution);
+    let path = write_output(&args.out, "result.json", &result.to_json())?;
+    if !quiet {
+        println!("scenario        {}", result.scenario);
+        println!("method          centralized ({})", if args.gradient_step.is_some() { "paper's gradient method" } else { "trust-region Newton, exact Hessian" });
+        println!("status          {} after {} iterations", result.status, result.iterations);
+        println!("J               {:.12}  (arms {:.6}, object {:.6})", result.cost, result.cost_split.arms, result.cost_split.object);
+        println!("gradient norm   {:.3e}", solution.report.gradient_norm);
+        println!("Newton step     {:.3e} (relative)", solution.report.last_step);
+        if let Some(c) = solution.conditioning {
+            println!(
+                "Hessian         eigenvalues {:.3e} .. {:.3e} (condition {:.2e}{})",
+                c.min_eigenvalue,
+                c.max_eigenvalue,
+                c.condition_number(),
+                if c.positive_definite() { ", strict local minimum" } else { ", NOT positive definite" }
+            );
+        }
+        let r = &solution.trajectory.object_positions;
+        println!("load moved      {:.4} m (start to end)", ((r[r.len() - 1][0] - r[0][0]).powi(2) + (r[r.len() - 1][1] - r[0][1]).powi(2)).sqrt());
+        println!("wall time       {:.3} s", result.wall_seconds);
+        println!("wrote           {}", path.display());
+    }
+    Ok(if result.converged { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+fn run_hierarchical(args: RunArgs, quiet: bool) -> Result<ExitCode> {
+    match args.transport {
+        TransportArg::InProcess => run_in_process(args, quiet),
+        TransportArg::Iceoryx2 => crate::processes::run(args, quiet),
+    }
+}
+
+fn run_in_process(args: RunArgs, quiet: bool) -> Result<ExitCode> {
+    let scenario = load_scenario(&args.scenario)?;
+    let problem = Problem::new(&scenario);
+    let options = args.options();
+    options.validate()?;
+    let kind = options.method.local_kind();
+    let mut transport = InProcess::new(&problem, kind, local_options(kind))?;
+    let result = coordinate(&problem, &mut transport, &options)?;
+    let central = solve_centralized(&problem, None, &default_options())?;
+    let report = RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
+    let path = write_output(&args.out, "result.json", &report.to_json())?;
+    if !quiet {
+        crate::summary::print(&report, &path);
+    }
+    Ok(if report.converged { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
