@@ -425,6 +425,17 @@ pub fn coordinate(
     transport: &mut dyn Transport,
     options: &CoordinationOptions,
 ) -> Result<CoordinationResult> {
+    coordinate_from(problem, transport, options, &initial_guess(problem))
+}
+
+/// As [`coordinate`], with the start's consistent predictions taken at the torques
+/// `start` (per arm `2N`, concatenated) instead of the initial guess.
+pub fn coordinate_from(
+    problem: &Problem,
+    transport: &mut dyn Transport,
+    options: &CoordinationOptions,
+    start: &[f64],
+) -> Result<CoordinationResult> {
     options.validate()?;
     let t0 = Instant::now();
     let na = problem.arm_count();
@@ -436,8 +447,8 @@ pub fn coordinate(
         Method::Paper { omega } => omega.unwrap_or(1.0),
     };
 
-    // Start: the coupled model at the initial guess.
-    let guess = initial_guess(problem);
+    // Start: the coupled model at the start torques.
+    let guess = start.to_vec();
     let mut coupled = Ocp::new(problem, Cluster::coupled(problem));
     coupled.check(&guess)?;
     coupled.gradient(&guess);
@@ -585,9 +596,18 @@ pub fn coordinate(
         history.push(record);
         let error = nsse_z.max(nsse_beta.unwrap_or(0.0));
         let start_error = *first_error.get_or_insert(error.max(1e-300));
-        if !error.is_finite() || !step.is_finite() || !cost.total().is_finite() || error > 1e6 * start_error.max(1e-12) {
+        let diverged = if !error.is_finite() || !step.is_finite() {
+            Some(format!("prediction error or step became non-finite at iteration {iteration}"))
+        } else if !cost.total().is_finite() {
+            Some(format!("the coupled model's cost became non-finite at iteration {iteration}"))
+        } else if error > 1e6 * start_error.max(1e-12) {
+            Some(format!("prediction error grew to {error:e} (started at {start_error:e})"))
+        } else {
+            None
+        };
+        if let Some(why) = diverged {
             status = CoordinationStatus::Diverged;
-            reason = format!("prediction error grew to {error:e} (started at {start_error:e})");
+            reason = why;
             break;
         }
         if nsse_z <= options.tolerance && nsse_beta.unwrap_or(0.0) <= options.tolerance && step <= options.tolerance {

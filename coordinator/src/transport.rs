@@ -56,6 +56,21 @@ impl InProcess {
         self
     }
 
+    /// Sets every arm's warm start (per arm `2N`, concatenated).
+    pub fn set_torques(&mut self, tau: &[f64]) -> Result<()> {
+        for local in &mut self.locals {
+            if let Subsystem::Arm(a) = local.subsystem {
+                let n = local.torques().len();
+                let part = tau.get(a * n..(a + 1) * n).ok_or_else(|| Error::Setting {
+                    field: "torques".into(),
+                    reason: format!("expected {} numbers per arm", n),
+                })?;
+                local.set_torques(part)?;
+            }
+        }
+        Ok(())
+    }
+
     fn index(&self, s: Subsystem) -> Option<usize> {
         self.locals.iter().position(|l| l.subsystem == s)
     }

@@ -131,7 +131,9 @@ impl Hdr for ResponseHeader {}
 #[derive(Debug)]
 struct Tx<T: Elem, H: Hdr> {
     name: String,
-    publisher: Publisher<Svc, [T], H>,
+    /// `None` only while [`NodeLink::set_response_capacity`] replaces it (services allow one
+    /// publisher, so the old one goes before the new one is created).
+    publisher: Option<Publisher<Svc, [T], H>>,
     notifier: Notifier<Svc>,
     capacity: usize,
 }
@@ -156,8 +158,11 @@ where
                 capacity: self.capacity,
             });
         }
-        let mut sample = self
-            .publisher
+        let publisher = self.publisher.as_ref().ok_or_else(|| ProtocolError::Ipc {
+            what: format!("loan on {}", self.name),
+            message: "no publisher (a capacity change failed)".to_owned(),
+        })?;
+        let mut sample = publisher
             .loan_slice_uninit(data.len())
             .map_err(|e| ProtocolError::ipc(format!("loan on {}", self.name), e))?;
         *sample.user_header_mut() = header;
@@ -285,13 +290,7 @@ where
 {
     // A zero-length slice cannot be sized; a capacity of 1 costs nothing.
     let capacity = capacity.max(1);
-    let publisher = pubsub
-        .publisher_builder()
-        .initial_max_slice_len(capacity)
-        .allocation_strategy(AllocationStrategy::Static)
-        .max_loaned_samples(1)
-        .create()
-        .map_err(|e| ProtocolError::ipc(format!("create publisher on {name}"), e))?;
+    let publisher = sized_publisher(name, pubsub, capacity)?;
     let notifier = event
         .notifier_builder()
         .default_event_id(EVENT_SENT)
@@ -299,10 +298,28 @@ where
         .map_err(|e| ProtocolError::ipc(format!("create notifier on {name}"), e))?;
     Ok(Tx {
         name: name.to_owned(),
-        publisher,
+        publisher: Some(publisher),
         notifier,
         capacity,
     })
+}
+
+fn sized_publisher<T, H>(
+    name: &str,
+    pubsub: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [T], H>,
+    capacity: usize,
+) -> Result<Publisher<Svc, [T], H>, ProtocolError>
+where
+    T: Elem,
+    H: Hdr,
+{
+    pubsub
+        .publisher_builder()
+        .initial_max_slice_len(capacity)
+        .allocation_strategy(AllocationStrategy::Static)
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| ProtocolError::ipc(format!("create publisher on {name}"), e))
 }
 
 fn rx_ports<T, H>(
@@ -1001,7 +1018,8 @@ pub struct NodeLink {
 impl NodeLink {
     /// Opens the services of `subsystem` in `run` (waiting for the coordinator to create
     /// them, up to `options.open_timeout`) and sends `Register`. `response_capacity` is the
-    /// largest response payload in `f64` (`2 * n_sequences * samples`).
+    /// largest response payload in `f64` (`2 * n_sequences * samples`); a node that learns it
+    /// only from `Setup` opens with 1 and calls [`NodeLink::set_response_capacity`].
     pub fn open(
         run: &RunId,
         subsystem: SubsystemId,
@@ -1053,6 +1071,28 @@ impl NodeLink {
         link.control_out.send((), &register)?;
         info!(run = %run, subsystem = %subsystem, "node link open, registered");
         Ok(link)
+    }
+
+    /// Re-creates the response publisher with room for `capacity` `f64` (a node learns its
+    /// response shape only from `Setup`, after [`NodeLink::open`]). Call it before the first
+    /// [`NodeLink::send_response`]; a no-op if the capacity is unchanged. Reopens the
+    /// response service once (a dead-node scan), so do not call it per round.
+    pub fn set_response_capacity(&mut self, capacity: usize) -> Result<(), ProtocolError> {
+        let capacity = capacity.max(1);
+        if capacity == self.responses.capacity && self.responses.publisher.is_some() {
+            return Ok(());
+        }
+        let name = self.responses.name.clone();
+        let iox = iox_name(&name)?;
+        let factory = pubsub_builder::<f64, ResponseHeader>(&self.node, &iox)
+            .open()
+            .map_err(|e| ProtocolError::ipc(format!("reopen service {name}"), e))?;
+        // The service allows one publisher: drop the old one first.
+        self.responses.publisher = None;
+        self.responses.publisher = Some(sized_publisher(&name, &factory, capacity)?);
+        self.responses.capacity = capacity;
+        debug!(subsystem = %self.subsystem, capacity, "response publisher resized");
+        Ok(())
     }
 
     /// The node's subsystem.

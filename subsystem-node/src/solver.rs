@@ -145,16 +145,58 @@ fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
+/// What a solver needs of a problem: value, gradient and Hessian at a point.
+pub trait Objective {
+    /// Objective at `x`; the gradient at `x` is then [`Self::last_gradient`], and the
+    /// problem's workspace holds the evaluation at `x`.
+    fn value_gradient(&mut self, x: &[f64]) -> f64;
+    /// Gradient of the last [`Self::value_gradient`].
+    fn last_gradient(&self) -> &[f64];
+    /// The Hessian at `x`, into `h` (resized if needed).
+    fn hessian(&mut self, x: &[f64], h: &mut DMatrix<f64>);
+    /// Evaluations so far (any unit the problem counts in).
+    fn evaluations(&self) -> usize;
+}
+
+/// A cluster problem as an [`Objective`] over its feed-forward torques.
+#[derive(Debug)]
+pub struct OcpObjective<'a> {
+    /// The problem the cluster belongs to.
+    pub problem: &'a Problem,
+    /// The cluster problem.
+    pub ocp: &'a mut Ocp,
+}
+
+impl Objective for OcpObjective<'_> {
+    fn value_gradient(&mut self, x: &[f64]) -> f64 {
+        self.ocp.gradient(x).total()
+    }
+    fn last_gradient(&self) -> &[f64] {
+        self.ocp.sweep().gradient()
+    }
+    fn hessian(&mut self, x: &[f64], h: &mut DMatrix<f64>) {
+        self.ocp.hessian(self.problem, x, h);
+    }
+    fn evaluations(&self) -> usize {
+        self.ocp.evaluations()
+    }
+}
+
 /// Solves `ocp` over `tau` (warm start in, solution out).
 pub fn solve(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &SolverOptions) -> SolveReport {
+    solve_objective(&mut OcpObjective { problem, ocp }, tau, options)
+}
+
+/// Solves any [`Objective`] over `x` (warm start in, solution out).
+pub fn solve_objective(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOptions) -> SolveReport {
     let start = Instant::now();
-    let evals0 = ocp.evaluations();
+    let evals0 = obj.evaluations();
     let mut report = match options.method {
-        LocalMethod::Newton => trust_region(problem, ocp, tau, options, start),
-        LocalMethod::Stationary => newton(problem, ocp, tau, options, true, start),
-        LocalMethod::Gradient { step_size, threshold } => gradient(ocp, tau, options, step_size, threshold, start),
+        LocalMethod::Newton => trust_region(obj, tau, options, start),
+        LocalMethod::Stationary => newton(obj, tau, options, true, start),
+        LocalMethod::Gradient { step_size, threshold } => gradient(obj, tau, options, step_size, threshold, start),
     };
-    report.evaluations = ocp.evaluations() - evals0;
+    report.evaluations = obj.evaluations() - evals0;
     report.seconds = start.elapsed().as_secs_f64();
     report
 }
@@ -186,8 +228,7 @@ fn newton_direction(h: &DMatrix<f64>, g: &[f64], stationary: bool) -> Option<DVe
 }
 
 fn newton(
-    problem: &Problem,
-    ocp: &mut Ocp,
+    obj: &mut dyn Objective,
     tau: &mut [f64],
     options: &SolverOptions,
     stationary: bool,
@@ -196,8 +237,8 @@ fn newton(
     let n = tau.len();
     let mut h = DMatrix::zeros(n, n);
     let mut trial = vec![0.0; n];
-    let mut cost = ocp.gradient(tau).total();
-    let mut g: Vec<f64> = ocp.sweep().gradient().to_vec();
+    let mut cost = obj.value_gradient(tau);
+    let mut g: Vec<f64> = obj.last_gradient().to_vec();
     let mut report = SolveReport {
         status: SolveStatus::MaxIterations,
         iterations: 0,
@@ -221,7 +262,7 @@ fn newton(
             report.status = SolveStatus::MaxTime;
             break;
         }
-        ocp.hessian(problem, tau, &mut h);
+        obj.hessian(tau, &mut h);
         let Some(mut d) = newton_direction(&h, &g, stationary) else {
             report.status = if h.iter().all(|v| v.is_finite()) { SolveStatus::Stalled } else { SolveStatus::Diverged };
             break;
@@ -247,9 +288,9 @@ fn newton(
             for i in 0..n {
                 trial[i] = tau[i] + t * d[i];
             }
-            let c_new = ocp.gradient(&trial).total();
+            let c_new = obj.value_gradient(&trial);
             let ok = if stationary {
-                let g2_new = ocp.sweep().gradient().iter().map(|v| v * v).sum::<f64>();
+                let g2_new = obj.last_gradient().iter().map(|v| v * v).sum::<f64>();
                 g2_new.is_finite() && g2_new <= (1.0 - 1e-4 * t) * g2
             } else {
                 c_new.is_finite() && c_new <= cost - 1e-4 * t * decrement
@@ -259,7 +300,7 @@ fn newton(
             if ok || (tiny && c_new.is_finite() && (stationary || c_new <= cost + 1e-14 * cost.abs().max(1.0))) {
                 tau.copy_from_slice(&trial);
                 cost = c_new;
-                g.copy_from_slice(ocp.sweep().gradient());
+                g.copy_from_slice(obj.last_gradient());
                 accepted = true;
                 break;
             }
@@ -269,8 +310,8 @@ fn newton(
         report.last_step = step_rel * t;
         if !accepted {
             // Restore the sweep at the current torques.
-            cost = ocp.gradient(tau).total();
-            g.copy_from_slice(ocp.sweep().gradient());
+            cost = obj.value_gradient(tau);
+            g.copy_from_slice(obj.last_gradient());
             report.status = SolveStatus::Stalled;
             break;
         }
@@ -288,26 +329,26 @@ fn newton(
 }
 
 fn gradient(
-    ocp: &mut Ocp,
+    obj: &mut dyn Objective,
     tau: &mut [f64],
     options: &SolverOptions,
     step_size: f64,
     threshold: f64,
     start: Instant,
 ) -> SolveReport {
-    let mut cost = ocp.gradient(tau).total();
+    let mut cost = obj.value_gradient(tau);
     let mut report = SolveReport {
         status: SolveStatus::MaxIterations,
         iterations: 0,
         cost,
-        gradient_norm: norm(ocp.sweep().gradient()),
+        gradient_norm: norm(obj.last_gradient()),
         last_step: f64::NAN,
         decrement: f64::NAN,
         evaluations: 0,
         seconds: 0.0,
     };
     loop {
-        let g = ocp.sweep().gradient();
+        let g = obj.last_gradient();
         let g2: f64 = g.iter().map(|v| v * v).sum();
         report.gradient_norm = g2.sqrt();
         report.cost = cost;
@@ -332,7 +373,7 @@ fn gradient(
         }
         report.last_step = step_size * max_abs(g) / scale;
         report.iterations += 1;
-        cost = ocp.gradient(tau).total();
+        cost = obj.value_gradient(tau);
     }
     report
 }
@@ -392,12 +433,12 @@ fn trust_region_step(h: &DMatrix<f64>, g: &[f64], radius: f64) -> Option<DVector
     d.iter().all(|x| x.is_finite()).then_some(d)
 }
 
-fn trust_region(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &SolverOptions, start: Instant) -> SolveReport {
+fn trust_region(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOptions, start: Instant) -> SolveReport {
     let n = tau.len();
     let mut h = DMatrix::zeros(n, n);
     let mut trial = vec![0.0; n];
-    let mut cost = ocp.gradient(tau).total();
-    let mut g: Vec<f64> = ocp.sweep().gradient().to_vec();
+    let mut cost = obj.value_gradient(tau);
+    let mut g: Vec<f64> = obj.last_gradient().to_vec();
     let mut report = SolveReport {
         status: SolveStatus::MaxIterations,
         iterations: 0,
@@ -424,7 +465,7 @@ fn trust_region(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &Sol
             break;
         }
         if need_hessian {
-            ocp.hessian(problem, tau, &mut h);
+            obj.hessian(tau, &mut h);
             if h.iter().any(|v| !v.is_finite()) {
                 report.status = SolveStatus::Diverged;
                 break;
@@ -466,7 +507,7 @@ fn trust_region(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &Sol
         for i in 0..n {
             trial[i] = tau[i] + d[i];
         }
-        let c_new = ocp.gradient(&trial).total();
+        let c_new = obj.value_gradient(&trial);
         let actual = cost - c_new;
         let floor = 1e-13 * cost.abs().max(1.0);
         let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor { 1.0 } else { actual / predicted };
@@ -483,7 +524,7 @@ fn trust_region(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &Sol
         if c_new.is_finite() && ratio > 1e-4 {
             tau.copy_from_slice(&trial);
             cost = c_new;
-            g.copy_from_slice(ocp.sweep().gradient());
+            g.copy_from_slice(obj.last_gradient());
             need_hessian = true;
             if is_newton && step_rel <= options.step_tolerance {
                 report.status = SolveStatus::Converged;
@@ -493,17 +534,17 @@ fn trust_region(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &Sol
             need_hessian = false;
             if radius <= 1e-14 * scale {
                 // Restore the sweep at the current torques.
-                cost = ocp.gradient(tau).total();
-                g.copy_from_slice(ocp.sweep().gradient());
+                cost = obj.value_gradient(tau);
+                g.copy_from_slice(obj.last_gradient());
                 report.status = SolveStatus::Stalled;
                 break;
             }
         }
     }
-    if report.status != SolveStatus::Converged || ocp.sweep().gradient().len() != n {
+    if report.status != SolveStatus::Converged || obj.last_gradient().len() != n {
         // Make sure the workspace holds the returned point.
-        cost = ocp.gradient(tau).total();
-        g.copy_from_slice(ocp.sweep().gradient());
+        cost = obj.value_gradient(tau);
+        g.copy_from_slice(obj.last_gradient());
     }
     report.cost = cost;
     report.gradient_norm = norm(&g);

@@ -1,0 +1,119 @@
+//! Hierarchical = centralised (SPEC §6–7), in process: the default method lands on the
+//! centralised optimum; at the optimum's consistent predictions one round changes
+//! nothing; the paper's scheme reaches consistency but not the optimum; a diverging
+//! baseline says so.
+
+use coordinator::centralized::{default_options, solve_centralized, CentralizedSolution};
+use coordinator::coordination::{coordinate, coordinate_from, CoordinationOptions, CoordinationStatus, Method};
+use coordinator::report::RunResult;
+use coordinator::transport::InProcess;
+use subsystem_node::local::{default_options as local_options, LocalKind, LocalProblem, Subsystem};
+use subsystem_node::model::Problem;
+use subsystem_node::ocp::Ocp;
+use subsystem_node::scenario::builtin;
+use subsystem_node::solver::SolveStatus;
+use subsystem_node::sweep::Cluster;
+
+fn setup(name: &str) -> (Problem, CentralizedSolution) {
+    let p = Problem::new(&builtin(name).unwrap());
+    let c = solve_centralized(&p, None, &default_options()).unwrap();
+    assert_eq!(c.report.status, SolveStatus::Converged);
+    (p, c)
+}
+
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+}
+
+fn default_agrees_with_centralized(name: &str) {
+    let (p, central) = setup(name);
+    let options = CoordinationOptions::default();
+    let kind = options.method.local_kind();
+    let mut t = InProcess::new(&p, kind, local_options(kind)).unwrap();
+    let r = coordinate(&p, &mut t, &options).unwrap();
+    assert_eq!(r.status, CoordinationStatus::Converged, "{name}: {}", r.reason);
+    let gap = (r.cost.total() - central.cost.total()).abs() / central.cost.total();
+    let dtau = max_diff(&r.torques, &central.torques);
+    eprintln!("{name}: {} iterations, gap {gap:e}, dtau {dtau:e}", r.iterations);
+    assert!(gap <= 1e-8, "{name}: relative J gap {gap:e}");
+    assert!(dtau <= 1e-6, "{name}: torques differ by {dtau:e}");
+}
+
+#[test]
+fn anderson_agrees_with_centralized_on_dual_arm() {
+    default_agrees_with_centralized("dual-arm");
+}
+
+#[test]
+fn anderson_agrees_with_centralized_on_ring_4() {
+    default_agrees_with_centralized("ring-4");
+}
+
+/// At the centralised optimum, with the coupled model's interactions and prices as
+/// predictions, every local problem stays where it is and reports its predictions back.
+#[test]
+fn optimum_is_a_fixed_point_for_every_local_kind() {
+    let (p, central) = setup("ring-4");
+    // Object-aware, through the coordination loop.
+    let options = CoordinationOptions { max_iterations: 1, ..CoordinationOptions::default() };
+    let mut t = InProcess::new(&p, LocalKind::ObjectAware, local_options(LocalKind::ObjectAware)).unwrap();
+    t.set_torques(&central.torques).unwrap();
+    let r = coordinate_from(&p, &mut t, &options, &central.torques).unwrap();
+    let first = &r.history[0];
+    assert!(first.nsse_z <= 1e-24, "object-aware NSSE_z {:e}", first.nsse_z);
+    assert!(first.nsse_beta.unwrap() <= 1e-20, "object-aware NSSE_beta {:e}", first.nsse_beta.unwrap());
+    assert!(max_diff(&r.torques, &central.torques) <= 1e-10);
+    // Price-only, local problems by hand.
+    let mut coupled = Ocp::new(&p, Cluster::coupled(&p));
+    coupled.gradient(&central.torques);
+    let sw = coupled.sweep();
+    let two_n = 2 * p.intervals;
+    for a in 0..p.arm_count() {
+        let mut local = LocalProblem::new(&p, Subsystem::Arm(a), LocalKind::PriceOnly, local_options(LocalKind::PriceOnly)).unwrap();
+        local.set_torques(&central.torques[a * two_n..(a + 1) * two_n]).unwrap();
+        let k = p.arms[a].stiffness;
+        let beta_o: Vec<f64> = sw
+            .anchor_sensitivity()
+            .chunks_exact(2)
+            .flat_map(|s| [-(k[0][0] * s[0] + k[0][1] * s[1]), -(k[1][0] * s[0] + k[1][1] * s[1])])
+            .collect();
+        let resp = local.respond(sw.object_positions(), &beta_o).unwrap();
+        assert!(max_diff(&resp.torques, &central.torques[a * two_n..(a + 1) * two_n]) <= 1e-9, "price-only arm {a} moved");
+        assert!(max_diff(&resp.positions, sw.arm_positions(a)) <= 1e-12, "price-only arm {a} positions");
+        let beta: Vec<f64> = sw.input_sensitivity(a).iter().map(|v| -v).collect();
+        assert!(max_diff(&resp.price, &beta) <= 1e-9 * beta.iter().fold(1.0f64, |m, v| m.max(v.abs())), "price-only arm {a} price");
+    }
+}
+
+#[test]
+fn paper_scheme_is_consistent_but_not_optimal() {
+    let p_paper = Problem::new(&builtin("dual-arm-paper").unwrap());
+    let options = CoordinationOptions { method: Method::Paper { omega: None }, ..CoordinationOptions::default() };
+    let mut t = InProcess::new(&p_paper, LocalKind::PriceOnly, local_options(LocalKind::PriceOnly)).unwrap();
+    let r = coordinate(&p_paper, &mut t, &options).unwrap();
+    assert_eq!(r.status, CoordinationStatus::Converged, "{}", r.reason);
+    assert!(r.history.iter().all(|h| h.nsse_beta.is_none()));
+    let reference = solve_centralized(&p_paper, None, &default_options()).unwrap();
+    let gap = (r.cost.total() - reference.cost.total()) / reference.cost.total();
+    eprintln!("paper: consistent after {} iterations, J {} vs centralised {} (gap {gap:.2})", r.iterations, r.cost.total(), reference.cost.total());
+    assert!(gap > 1.0, "the paper's consistent point should be far from the optimum, gap {gap}");
+}
+
+#[test]
+fn diverging_baseline_is_reported_as_diverged_without_nan() {
+    let p = Problem::new(&builtin("ring-4").unwrap());
+    let options = CoordinationOptions { method: Method::Relaxation { omega: Some(1.0) }, ..CoordinationOptions::default() };
+    let mut t = InProcess::new(&p, LocalKind::ObjectAware, local_options(LocalKind::ObjectAware)).unwrap();
+    let r = coordinate(&p, &mut t, &options).unwrap();
+    assert!(
+        matches!(r.status, CoordinationStatus::Diverged | CoordinationStatus::Stalled),
+        "omega = 1 should not converge on ring-4: {:?} {}",
+        r.status,
+        r.reason
+    );
+    let json = RunResult::from_coordination(&p, &r).to_json();
+    assert!(!json.contains("NaN") && !json.contains("inf"), "JSON holds non-finite numbers");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["converged"], false);
+    eprintln!("relaxation omega=1 on ring-4: {:?} after {} iterations: {}", r.status, r.iterations, r.reason);
+}
