@@ -64,9 +64,14 @@ pub struct CentralizedSolution {
 /// computed.
 pub const CONDITIONING_LIMIT: usize = 800;
 
-/// Options of the centralised solve: Newton by default.
+/// Options of the centralised solve: trust-region Newton by default, with a cautious
+/// first radius (0.5 N m per decision, in the Euclidean norm) so that the solve follows
+/// the nearest basin of the initial guess. The problem is nonconvex: on `ring-8` a bold
+/// first step (radius 5) lands in another strict local minimum (J = 305.46) than the
+/// one nearest the guess (J = 344.37), which every cautious method, hierarchical or
+/// centralised, reaches.
 pub fn default_options() -> SolverOptions {
-    SolverOptions { max_iterations: 5000, max_seconds: 600.0, ..SolverOptions::default() }
+    SolverOptions { max_iterations: 5000, max_seconds: 600.0, trust_radius: 0.5, ..SolverOptions::default() }
 }
 
 /// The paper's centralised gradient method, for comparison.

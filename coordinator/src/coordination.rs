@@ -26,7 +26,7 @@ use subsystem_node::trajectory::{coupled_trajectory, Trajectory};
 
 use crate::centralized::initial_guess;
 use crate::error::{Error, Result};
-use crate::transport::{Request, Transport};
+use crate::transport::{Request, RequestKind, Transport};
 
 /// A coordination method (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -38,6 +38,13 @@ pub enum Method {
         depth: usize,
         /// Damping `omega` of `G(w) = w + omega e(w)`; `None` = `1/n`.
         omega: Option<f64>,
+    },
+    /// Newton–Krylov on `e(w) = 0` with object-aware local problems: GMRES on
+    /// `(dF/dw - I) d = -e` with Jacobian-vector products that the arms compute
+    /// (implicit differentiation of their local solves), backtracking on `|e|`.
+    NewtonKrylov {
+        /// Largest Krylov subspace per outer iteration.
+        krylov: usize,
     },
     /// Damped fixed-point iteration `w <- w + omega e`.
     Relaxation {
@@ -57,6 +64,7 @@ impl Method {
     pub fn name(&self) -> &'static str {
         match self {
             Self::Anderson { .. } => "anderson",
+            Self::NewtonKrylov { .. } => "newton-krylov",
             Self::Relaxation { .. } => "relaxation",
             Self::Paper { .. } => "paper",
         }
@@ -65,7 +73,7 @@ impl Method {
     /// Which local problem the arms solve under this method.
     pub fn local_kind(&self) -> LocalKind {
         match self {
-            Self::Anderson { .. } | Self::Relaxation { .. } => LocalKind::ObjectAware,
+            Self::Anderson { .. } | Self::Relaxation { .. } | Self::NewtonKrylov { .. } => LocalKind::ObjectAware,
             Self::Paper { .. } => LocalKind::PriceOnly,
         }
     }
@@ -125,6 +133,11 @@ impl CoordinationOptions {
                     if !(w.is_finite() && w > 0.0 && w <= 2.0) {
                         return bad("omega", "must be in (0, 2]");
                     }
+                }
+            }
+            Method::NewtonKrylov { krylov } => {
+                if krylov == 0 || krylov > 500 {
+                    return bad("krylov", "must be between 1 and 500");
                 }
             }
             Method::Relaxation { omega } | Method::Paper { omega } => {
@@ -340,9 +353,19 @@ impl RequestBuilder {
 
     fn requests(&self, na: usize) -> Vec<Request<'_>> {
         let mut v: Vec<Request<'_>> = (0..na)
-            .map(|a| Request { subsystem: Subsystem::Arm(a), first: &self.arm_first[a], second: &self.arm_second[a] })
+            .map(|a| Request {
+                subsystem: Subsystem::Arm(a),
+                kind: RequestKind::Solve,
+                first: &self.arm_first[a],
+                second: &self.arm_second[a],
+            })
             .collect();
-        v.push(Request { subsystem: Subsystem::Object, first: &self.object_first, second: &self.object_second });
+        v.push(Request {
+            subsystem: Subsystem::Object,
+            kind: RequestKind::Solve,
+            first: &self.object_first,
+            second: &self.object_second,
+        });
         v
     }
 }
@@ -445,6 +468,7 @@ pub fn coordinate_from(
     let omega = match method {
         Method::Anderson { omega, .. } | Method::Relaxation { omega } => omega.unwrap_or(1.0 / na as f64),
         Method::Paper { omega } => omega.unwrap_or(1.0),
+        Method::NewtonKrylov { .. } => 1.0,
     };
 
     // Start: the coupled model at the start torques.
@@ -519,6 +543,9 @@ pub fn coordinate_from(
     let mut first_error: Option<f64> = None;
     let mut best = f64::INFINITY;
     let mut best_at = 0usize;
+    let mut pending: Option<Vec<Response>> = None;
+    let mut first_residual: Option<f64> = None;
+    let mut radius = START_RADIUS;
 
     for iteration in 1..=options.max_iterations {
         let ti = Instant::now();
@@ -527,11 +554,14 @@ pub fn coordinate_from(
             reason = format!("wall-clock budget of {} s spent", options.max_seconds);
             break;
         }
-        builder.build(problem, &layout, &w);
-        let requests = builder.requests(na);
-        let responses = transport.exchange(rounds as u64 + 1, &requests)?;
-        rounds += 1;
-        check_responses(&responses, &requests, rounds as u64, seq)?;
+        let mut inner_rounds = 0;
+        let responses = match pending.take() {
+            Some(r) => r,
+            None => {
+                inner_rounds += 1;
+                solve_round(problem, &layout, &mut builder, transport, &w, &mut rounds)?
+            }
+        };
         // F(w).
         for a in 0..na {
             f_w[layout.z(a)].copy_from_slice(&responses[a].positions);
@@ -568,6 +598,17 @@ pub fn coordinate_from(
         let g: Vec<f64> = e.iter().map(|v| omega * v).collect();
         let w_new = match method {
             Method::Anderson { .. } => anderson.next(&w, &g, &scale),
+            Method::NewtonKrylov { krylov } => {
+                let residual = scaled_norm(&e, &scale);
+                let rho = residual / *first_residual.get_or_insert(residual.max(1e-300));
+                let forcing = rho.sqrt().clamp(1e-10, 0.1);
+                let step = newton_krylov_step(
+                    problem, &layout, &mut builder, transport, &w, &e, &scale, krylov, forcing, &mut radius, &mut rounds,
+                )?;
+                inner_rounds += step.rounds;
+                pending = step.responses;
+                step.w
+            }
             _ => w.iter().zip(&g).map(|(a, b)| a + b).collect(),
         };
         let step = sq(&w_new.iter().zip(&w).map(|(a, b)| a - b).collect::<Vec<_>>()).sqrt() / sq(&w).sqrt().max(1.0);
@@ -579,7 +620,7 @@ pub fn coordinate_from(
             nsse_beta,
             step,
             cost: cost.total(),
-            inner_rounds: 1,
+            inner_rounds,
             local_iterations: responses.iter().map(|r| r.report.iterations).collect(),
             slowest_local_seconds: responses.iter().fold(0.0, |m, r| m.max(r.report.seconds)),
             seconds: ti.elapsed().as_secs_f64(),
@@ -640,6 +681,220 @@ pub fn coordinate_from(
         cost,
         trajectory,
         seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// One solve round at `w`: builds every subsystem's predictions, exchanges, checks.
+fn solve_round(
+    problem: &Problem,
+    layout: &Layout,
+    builder: &mut RequestBuilder,
+    transport: &mut dyn Transport,
+    w: &[f64],
+    rounds: &mut usize,
+) -> Result<Vec<Response>> {
+    builder.build(problem, layout, w);
+    let requests = builder.requests(layout.arms);
+    let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
+    *rounds += 1;
+    check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
+    Ok(responses)
+}
+
+/// `F(w)` from a solve round's responses.
+fn response_vector(layout: &Layout, responses: &[Response], out: &mut [f64]) {
+    for a in 0..layout.arms {
+        out[layout.z(a)].copy_from_slice(&responses[a].positions);
+        if layout.prices {
+            out[layout.beta(a)].copy_from_slice(&responses[a].price);
+        }
+    }
+    if layout.kind == LocalKind::PriceOnly {
+        out[layout.r()].copy_from_slice(&responses[layout.arms].positions);
+        if layout.prices {
+            out[layout.sigma()].copy_from_slice(&responses[layout.arms].price);
+        }
+    }
+}
+
+fn scaled_norm(v: &[f64], scale: &[f64]) -> f64 {
+    v.iter().zip(scale).map(|(a, s)| (a * s).powi(2)).sum::<f64>().sqrt()
+}
+
+/// What one Newton–Krylov update did.
+struct NewtonKrylovStep {
+    w: Vec<f64>,
+    /// The solve round at the new `w` (from the line search), reused as the next
+    /// iteration's round.
+    responses: Option<Vec<Response>>,
+    rounds: usize,
+}
+
+/// `(dF/dw) v` by one tangent round to the arms (object-aware `w` only).
+fn jacobian_vector(
+    problem: &Problem,
+    layout: &Layout,
+    builder: &mut RequestBuilder,
+    transport: &mut dyn Transport,
+    v: &[f64],
+    rounds: &mut usize,
+) -> Result<Vec<f64>> {
+    builder.build(problem, layout, v);
+    let requests: Vec<Request<'_>> = builder
+        .requests(layout.arms)
+        .into_iter()
+        .take(layout.arms)
+        .map(|r| Request { kind: RequestKind::Tangent, ..r })
+        .collect();
+    let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
+    *rounds += 1;
+    check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
+    let mut out = vec![0.0; layout.len()];
+    response_vector(layout, &responses, &mut out);
+    Ok(out)
+}
+
+/// GMRES (no restart) for `A x = b` from `x = 0`, until `|b - A x| <= tol |b|` or
+/// `max_iter` Krylov vectors. Returns `x` and the iterations used.
+fn gmres(
+    matvec: &mut dyn FnMut(&[f64]) -> Result<Vec<f64>>,
+    b: &[f64],
+    tol: f64,
+    max_iter: usize,
+) -> Result<(Vec<f64>, usize)> {
+    let n = b.len();
+    let beta = sq(b).sqrt();
+    if beta == 0.0 || !beta.is_finite() {
+        return Ok((vec![0.0; n], 0));
+    }
+    let mut v: Vec<Vec<f64>> = vec![b.iter().map(|x| x / beta).collect()];
+    let mut h: Vec<Vec<f64>> = Vec::new(); // columns, length j + 2
+    let mut cs: Vec<f64> = Vec::new();
+    let mut sn: Vec<f64> = Vec::new();
+    let mut g = vec![beta];
+    let mut k = 0;
+    while k < max_iter {
+        let mut w = matvec(&v[k])?;
+        let mut col = vec![0.0; k + 2];
+        for _pass in 0..2 {
+            for i in 0..=k {
+                let hij: f64 = w.iter().zip(&v[i]).map(|(a, b)| a * b).sum();
+                col[i] += hij;
+                for (x, y) in w.iter_mut().zip(&v[i]) {
+                    *x -= hij * y;
+                }
+            }
+        }
+        let norm = sq(&w).sqrt();
+        col[k + 1] = norm;
+        for i in 0..k {
+            let t = cs[i] * col[i] + sn[i] * col[i + 1];
+            col[i + 1] = -sn[i] * col[i] + cs[i] * col[i + 1];
+            col[i] = t;
+        }
+        let r = (col[k] * col[k] + col[k + 1] * col[k + 1]).sqrt();
+        let (c, s) = if r == 0.0 { (1.0, 0.0) } else { (col[k] / r, col[k + 1] / r) };
+        cs.push(c);
+        sn.push(s);
+        col[k] = r;
+        col[k + 1] = 0.0;
+        g.push(-s * g[k]);
+        g[k] *= c;
+        h.push(col);
+        k += 1;
+        if g[k].abs() <= tol * beta || norm <= 1e-300 || !norm.is_finite() {
+            break;
+        }
+        v.push(w.iter().map(|x| x / norm).collect());
+    }
+    // Back substitution.
+    let mut y = vec![0.0; k];
+    for i in (0..k).rev() {
+        let mut s = g[i];
+        for j in i + 1..k {
+            s -= h[j][i] * y[j];
+        }
+        y[i] = if h[i][i] != 0.0 { s / h[i][i] } else { 0.0 };
+    }
+    let mut x = vec![0.0; n];
+    for (j, yj) in y.iter().enumerate() {
+        for (xi, vi) in x.iter_mut().zip(&v[j]) {
+            *xi += yj * vi;
+        }
+    }
+    Ok((x, k))
+}
+
+/// Starting trust radius of Newton–Krylov on the relative step `|d| / max(|w|, 1)`.
+const START_RADIUS: f64 = 0.1;
+const MIN_RADIUS: f64 = 1e-3;
+const MAX_RADIUS: f64 = 1.0;
+const GROWTH: f64 = 1.25;
+
+/// One globalised Newton–Krylov update: GMRES on the scaled system
+/// `S (dF/dw - I) S^-1 d~ = -S e` to relative accuracy `forcing`, then backtracking on
+/// `|S e|` (each trial is a solve round).
+#[allow(clippy::too_many_arguments)]
+fn newton_krylov_step(
+    problem: &Problem,
+    layout: &Layout,
+    builder: &mut RequestBuilder,
+    transport: &mut dyn Transport,
+    w: &[f64],
+    e: &[f64],
+    scale: &[f64],
+    krylov: usize,
+    forcing: f64,
+    radius: &mut f64,
+    rounds: &mut usize,
+) -> Result<NewtonKrylovStep> {
+    let max_step = *radius;
+    let start_rounds = *rounds;
+    let b: Vec<f64> = e.iter().zip(scale).map(|(v, s)| -v * s).collect();
+    let mut matvec = |vs: &[f64]| -> Result<Vec<f64>> {
+        let v: Vec<f64> = vs.iter().zip(scale).map(|(x, s)| x / s).collect();
+        let jv = jacobian_vector(problem, layout, builder, transport, &v, rounds)?;
+        Ok(jv.iter().zip(&v).zip(scale).map(|((a, b), s)| (a - b) * s).collect())
+    };
+    let (ds, iterations) = gmres(&mut matvec, &b, forcing, krylov)?;
+    let mut d: Vec<f64> = ds.iter().zip(scale).map(|(x, s)| x / s).collect();
+    // Stay near the current predictions: the map is strongly nonlinear far out, and
+    // other fixed points (other KKT points of the nonconvex problem) lie there.
+    let cap = max_step * sq(w).sqrt().max(1.0);
+    let d_norm = sq(&d).sqrt();
+    let capped = d_norm > cap;
+    if capped {
+        d.iter_mut().for_each(|v| *v *= cap / d_norm);
+    }
+    let e_norm = scaled_norm(e, scale);
+    let mut t = 1.0;
+    let mut f_trial = vec![0.0; layout.len()];
+    for _ in 0..8 {
+        let trial: Vec<f64> = w.iter().zip(&d).map(|(a, b)| a + t * b).collect();
+        let responses = solve_round(problem, layout, builder, transport, &trial, rounds)?;
+        response_vector(layout, &responses, &mut f_trial);
+        let e_trial: Vec<f64> = f_trial.iter().zip(&trial).map(|(a, b)| a - b).collect();
+        let n_trial = scaled_norm(&e_trial, scale);
+        tracing::debug!(t, e_norm, n_trial, iterations, forcing, "newton-krylov line search");
+        if n_trial.is_finite() && (n_trial <= (1.0 - 1e-4 * t) * e_norm || e_norm <= 1e-300) {
+            // The trust radius on the relative step grows after full, capped steps that
+            // paid off and shrinks after backtracking.
+            if t == 1.0 && capped && n_trial <= 0.9 * e_norm {
+                *radius = (*radius * GROWTH).min(MAX_RADIUS);
+            } else if t < 1.0 {
+                *radius = (*radius * 0.5).max(MIN_RADIUS);
+            }
+            return Ok(NewtonKrylovStep { w: trial, responses: Some(responses), rounds: *rounds - start_rounds });
+        }
+        t *= 0.5;
+    }
+    *radius = (*radius * 0.25).max(MIN_RADIUS);
+    // No decrease along the Newton direction: take the damped fixed-point step instead.
+    let n = layout.arms as f64;
+    Ok(NewtonKrylovStep {
+        w: w.iter().zip(e).map(|(a, b)| a + b / n).collect(),
+        responses: None,
+        rounds: *rounds - start_rounds,
     })
 }
 

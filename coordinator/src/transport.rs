@@ -9,12 +9,25 @@ use subsystem_node::solver::SolverOptions;
 
 use crate::error::{Error, Result};
 
-/// Predictions for one subsystem for one round (the two sequences of
-/// `subsystem_node::local`'s table).
+/// What a request asks of a subsystem.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RequestKind {
+    /// Solve the local problem for these predictions and report (a round of SPEC §7).
+    #[default]
+    Solve,
+    /// Report the directional derivative of the last response along these prediction
+    /// tangents (a Jacobian-vector product of `F`, for Newton–Krylov).
+    Tangent,
+}
+
+/// Predictions (or their tangents) for one subsystem for one round (the two sequences
+/// of `subsystem_node::local`'s table).
 #[derive(Debug, Clone, Copy)]
 pub struct Request<'a> {
     /// Who.
     pub subsystem: Subsystem,
+    /// Solve or tangent.
+    pub kind: RequestKind,
     /// First sequence (`zb_i`, `z^_i` or `A`).
     pub first: &'a [f64],
     /// Second sequence (`bs_i`, `beta^_oi` or `sum_j beta^_j`).
@@ -130,6 +143,31 @@ impl Transport for InProcess {
     }
 }
 
-fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
-    local.respond(r.first, r.second).map_err(|e| Error::Local { subsystem: r.subsystem.to_string(), source: e })
+/// Serves one request with a subsystem's local problem: the round logic every transport
+/// shares.
+pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
+    let err = |e| Error::Local { subsystem: r.subsystem.to_string(), source: e };
+    match r.kind {
+        RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
+        RequestKind::Tangent => {
+            let t = local.tangent(r.first, r.second).map_err(err)?;
+            Ok(Response {
+                positions: t.positions,
+                price: t.price,
+                torques: t.torques,
+                cost: 0.0,
+                objective: 0.0,
+                report: subsystem_node::solver::SolveReport {
+                    status: subsystem_node::solver::SolveStatus::Converged,
+                    iterations: 0,
+                    cost: 0.0,
+                    gradient_norm: 0.0,
+                    last_step: 0.0,
+                    decrement: 0.0,
+                    evaluations: 0,
+                    seconds: 0.0,
+                },
+            })
+        }
+    }
 }

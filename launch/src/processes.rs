@@ -1,12 +1,289 @@
-//! `launch run` over iceoryx2: spawns the coordinator and one node per subsystem.
+//! `launch run` over iceoryx2: spawns the coordinator and one `subsystem-node` per
+//! subsystem as separate OS processes of one fresh run, prefixes their output with their
+//! names, supervises them, removes the run's shared memory and prints the summary.
+//!
+//! Supervision is event-driven: a reader thread per pipe reports end-of-file (a child
+//! closes its pipes when it exits) and a signal thread reports SIGINT/SIGTERM, all on one
+//! channel; the main thread waits on it with a deadline (a 1 s backstop re-checks every
+//! child). When a child fails, or on a signal, every child gets SIGTERM and, after a grace
+//! period, SIGKILL.
 
-use std::process::ExitCode;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
+use std::sync::mpsc::{self, RecvTimeoutError, Sender};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
+use coordinator::report::RunResult;
+use protocol::ipc::remove_run_leftovers;
+use protocol::RunId;
+use signal_hook::consts::{SIGINT, SIGTERM};
+use signal_hook::iterator::Signals;
+use subsystem_node::model::Problem;
+use tracing::{debug, info, warn};
 
 use crate::cli::RunArgs;
+use crate::common::load_scenario;
+
+/// Time the coordinator gets to notice a failed node and say so before everybody is
+/// stopped.
+const FAILURE_GRACE: Duration = Duration::from_secs(1);
+/// Time the nodes get to exit after the coordinator finished (they exit on its Shutdown).
+const NODES_AFTER_COORDINATOR: Duration = Duration::from_secs(5);
+/// Time between SIGTERM and SIGKILL.
+const TERM_GRACE: Duration = Duration::from_secs(3);
+/// Backstop period of the supervision loop.
+const BACKSTOP: Duration = Duration::from_secs(1);
+
+#[derive(Debug)]
+enum Event {
+    /// A pipe of child `i` reached end-of-file.
+    Closed(usize),
+    /// SIGINT or SIGTERM reached `launch`.
+    Signal(i32),
+}
+
+#[derive(Debug)]
+struct Proc {
+    name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+    readers: Vec<JoinHandle<()>>,
+    termed: bool,
+}
+
+/// The folder of the workspace binaries: beside this executable.
+fn binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot find the launch executable")?;
+    let dir = exe.parent().context("the launch executable has no folder")?;
+    let path = dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
+    if !path.is_file() {
+        bail!(
+            "binary {name} not found beside launch in {} (build them all with `cargo build --release --workspace`)",
+            dir.display()
+        );
+    }
+    Ok(path)
+}
+
+fn pipe_reader(name: String, index: usize, pipe: impl Read + Send + 'static, tx: Sender<Event>) -> JoinHandle<()> {
+    std::thread::spawn(move || {
+        let mut reader = BufReader::new(pipe);
+        let mut line = Vec::new();
+        loop {
+            line.clear();
+            match reader.read_until(b'\n', &mut line) {
+                Ok(0) | Err(_) => break,
+                Ok(_) => {
+                    let text = String::from_utf8_lossy(&line);
+                    eprintln!("[{name}] {}", text.trim_end_matches(['\n', '\r']));
+                }
+            }
+        }
+        let _ = tx.send(Event::Closed(index));
+    })
+}
+
+fn spawn(name: &str, mut command: Command, index: usize, tx: &Sender<Event>) -> Result<Proc> {
+    command.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    let mut child = command.spawn().with_context(|| format!("cannot start {name}"))?;
+    let mut readers = Vec::new();
+    if let Some(out) = child.stdout.take() {
+        readers.push(pipe_reader(name.to_owned(), index, out, tx.clone()));
+    }
+    if let Some(err) = child.stderr.take() {
+        readers.push(pipe_reader(name.to_owned(), index, err, tx.clone()));
+    }
+    debug!(process = name, pid = child.id(), "spawned");
+    Ok(Proc { name: name.to_owned(), child, status: None, readers, termed: false })
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit status {c}"),
+        (None, Some(s)) => format!("signal {s}"),
+        _ => status.to_string(),
+    }
+}
+
+fn signal(p: &Proc, sig: rustix::process::Signal) {
+    let pid = rustix::process::Pid::from_child(&p.child);
+    if let Err(e) = rustix::process::kill_process(pid, sig) {
+        debug!(process = %p.name, error = %e, "could not signal");
+    }
+}
 
 /// Runs `args` as separate processes.
-pub fn run(_args: RunArgs, _quiet: bool) -> Result<ExitCode> {
-    anyhow::bail!("the iceoryx2 transport is being built; use --transport in-process")
+pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
+    // Validate before spawning anything, and learn the subsystems.
+    let scenario = load_scenario(&args.scenario)?;
+    let problem = Problem::new(&scenario);
+    let options = args.options();
+    options.validate()?;
+    let coordinator_bin = binary("coordinator")?;
+    let node_bin = binary("subsystem-node")?;
+    let run = RunId::fresh();
+    let mut names: Vec<String> = (1..=problem.arm_count()).map(|i| format!("arm-{i}")).collect();
+    names.push("object".into());
+
+    // Children log at launch's level unless RUST_LOG says otherwise.
+    let rust_log = std::env::var("RUST_LOG").unwrap_or_else(|_| if quiet { "error" } else { "warn" }.into());
+    let (tx, rx) = mpsc::channel();
+    let mut signals = Signals::new([SIGINT, SIGTERM]).context("cannot install the SIGINT/SIGTERM handler")?;
+    let signal_handle = signals.handle();
+    let signal_thread = {
+        let tx = tx.clone();
+        std::thread::spawn(move || {
+            for s in signals.forever() {
+                if tx.send(Event::Signal(s)).is_err() {
+                    break;
+                }
+            }
+        })
+    };
+
+    info!(run = %run, nodes = ?names, "starting the processes of the run");
+    let mut procs: Vec<Proc> = Vec::new();
+    let spawned = (|| -> Result<()> {
+        let mut c = Command::new(&coordinator_bin);
+        c.arg(&args.scenario)
+            .args(["--method", options.method.name()])
+            .args(["--depth", &args.depth.to_string()])
+            .args(["--tolerance", &args.tolerance.to_string()])
+            .args(["--max-iterations", &args.max_iterations.to_string()])
+            .args(["--max-seconds", &args.max_seconds.to_string()])
+            .arg("--out")
+            .arg(&args.out)
+            .env("ARMADA_RUN", run.as_str())
+            .env("RUST_LOG", &rust_log);
+        if let Some(w) = args.omega {
+            c.args(["--omega", &w.to_string()]);
+        }
+        procs.push(spawn("coordinator", c, 0, &tx)?);
+        for name in &names {
+            let mut c = Command::new(&node_bin);
+            c.env("ARMADA_RUN", run.as_str()).env("ARMADA_SUBSYSTEM", name).env("RUST_LOG", &rust_log);
+            let index = procs.len();
+            procs.push(spawn(name, c, index, &tx)?);
+        }
+        Ok(())
+    })();
+    drop(tx);
+
+    let supervised = supervise(&mut procs, &rx, spawned.is_err());
+    signal_handle.close();
+    let _ = signal_thread.join();
+    for p in &mut procs {
+        for r in p.readers.drain(..) {
+            let _ = r.join();
+        }
+    }
+    match remove_run_leftovers(&run) {
+        Ok(removed) => debug!(run = %run, removed = removed.len(), "run leftovers removed"),
+        Err(e) => warn!(run = %run, error = %e, "could not remove the run's shared memory"),
+    }
+    spawned?;
+    let interrupted = supervised;
+
+    let coordinator = &procs[0];
+    let first_failure = procs
+        .iter()
+        .skip(1)
+        .find(|p| p.status.is_some_and(|s| !s.success()) && !p.termed)
+        .map(|p| format!("{} ended with {}", p.name, describe(p.status.expect("checked"))));
+    if let Some(sig) = interrupted {
+        bail!("interrupted by signal {sig}; stopped every process of run {run}");
+    }
+    let code = coordinator.status.and_then(|s| s.code());
+    match code {
+        Some(0) | Some(2) => {}
+        _ => {
+            let how = coordinator.status.map(describe).unwrap_or_else(|| "no status".into());
+            match first_failure {
+                Some(f) => bail!("run {run} failed: {f}; the coordinator ended with {how}"),
+                None => bail!("run {run} failed: the coordinator ended with {how}"),
+            }
+        }
+    }
+    if let Some(f) = first_failure {
+        warn!(run = %run, "{f}");
+    }
+    let path = args.out.join("result.json");
+    let result = read_result(&path)?;
+    if !quiet {
+        crate::summary::print(&result, &path);
+    }
+    Ok(if code == Some(0) { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+fn read_result(path: &Path) -> Result<RunResult> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the coordinator's {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("cannot parse {}", path.display()))
+}
+
+/// Waits until every child has exited; stops them all when one fails or on a signal.
+/// Returns the signal that interrupted the run, if any.
+fn supervise(procs: &mut [Proc], rx: &mpsc::Receiver<Event>, stop_now: bool) -> Option<i32> {
+    let mut interrupted = None;
+    let mut term_at: Option<Instant> = stop_now.then(Instant::now);
+    let mut kill_at: Option<Instant> = None;
+    loop {
+        // Reap whoever exited.
+        let now = Instant::now();
+        for (i, p) in procs.iter_mut().enumerate() {
+            if p.status.is_some() {
+                continue;
+            }
+            let Ok(Some(status)) = p.child.try_wait() else { continue };
+            p.status = Some(status);
+            debug!(process = %p.name, status = %describe(status), "exited");
+            let by = if i == 0 {
+                // Coordinator done: nodes follow its Shutdown; if it failed, stop them soon.
+                if matches!(status.code(), Some(0) | Some(2)) { NODES_AFTER_COORDINATOR } else { FAILURE_GRACE }
+            } else if status.success() {
+                continue;
+            } else {
+                FAILURE_GRACE
+            };
+            term_at = Some(term_at.map_or(now + by, |t| t.min(now + by)));
+        }
+        if procs.iter().all(|p| p.status.is_some()) {
+            return interrupted;
+        }
+        if term_at.is_some_and(|t| now >= t) && kill_at.is_none() {
+            for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+                p.termed = true;
+                signal(p, rustix::process::Signal::TERM);
+            }
+            kill_at = Some(now + TERM_GRACE);
+        }
+        if kill_at.is_some_and(|t| now >= t) {
+            for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+                warn!(process = %p.name, "did not stop after SIGTERM; killing it");
+                let _ = p.child.kill();
+                let _ = p.child.wait().map(|s| p.status = Some(s));
+            }
+            continue;
+        }
+        let next = [term_at.filter(|_| kill_at.is_none()), kill_at, Some(now + BACKSTOP)]
+            .into_iter()
+            .flatten()
+            .min()
+            .expect("the backstop is always there");
+        match rx.recv_timeout(next.saturating_duration_since(now)) {
+            Ok(Event::Signal(s)) => {
+                interrupted.get_or_insert(s);
+                term_at = Some(Instant::now());
+            }
+            Ok(Event::Closed(i)) => debug!(process = %procs[i].name, "pipe closed"),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => {
+                // Every reader ended and the signal thread is gone: only the backstop is left.
+                std::thread::sleep(BACKSTOP.min(next.saturating_duration_since(now)));
+            }
+        }
+    }
 }

@@ -93,6 +93,20 @@ pub struct LocalProblem {
     tau: Vec<f64>,
     options: SolverOptions,
     kbar: [[f64; 2]; 2],
+    /// LU factors of the local Hessian at the last solution (for tangents).
+    factors: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>,
+}
+
+/// Directional derivative of a subsystem's response map (SPEC §7, `dF/dw`), at its last
+/// solution: the tangents of what [`LocalProblem::respond`] reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tangent {
+    /// Tangent of the positions.
+    pub positions: Vec<f64>,
+    /// Tangent of the prices.
+    pub price: Vec<f64>,
+    /// Tangent of the torques (empty for the object).
+    pub torques: Vec<f64>,
 }
 
 impl LocalProblem {
@@ -113,7 +127,7 @@ impl LocalProblem {
             }
             Subsystem::Object => (Cluster { arms: vec![], object: true }, Vec::new(), stiffness_without(problem, None)),
         };
-        Ok(Self { subsystem, kind, problem: problem.clone(), ocp: Ocp::new(problem, cluster), tau, options, kbar })
+        Ok(Self { subsystem, kind, problem: problem.clone(), ocp: Ocp::new(problem, cluster), tau, options, kbar, factors: None })
     }
 
     /// Current torques (the warm start of the next round).
@@ -176,6 +190,7 @@ impl LocalProblem {
                 exo.arm_price.extend_from_slice(second);
             }
         }
+        self.factors = None;
         let report = solve(&self.problem, &mut self.ocp, &mut self.tau, &self.options);
         let sweep = self.ocp.sweep();
         let cost = sweep.cost();
@@ -197,6 +212,83 @@ impl LocalProblem {
                 report,
             },
         })
+    }
+}
+
+impl LocalProblem {
+    /// The exogenous tangent of a pair of prediction tangents (see the module table).
+    fn exogenous_tangent(&self, first: &[f64], second: &[f64]) -> Exogenous {
+        match (self.subsystem, self.kind) {
+            (Subsystem::Object, _) => Exogenous { force: first.to_vec(), object_price: second.to_vec(), ..Default::default() },
+            (Subsystem::Arm(_), LocalKind::ObjectAware) => {
+                let k = self.kbar;
+                Exogenous {
+                    force: first
+                        .chunks_exact(2)
+                        .flat_map(|z| [k[0][0] * z[0] + k[0][1] * z[1], k[1][0] * z[0] + k[1][1] * z[1]])
+                        .collect(),
+                    object_price: second.to_vec(),
+                    ..Default::default()
+                }
+            }
+            (Subsystem::Arm(_), LocalKind::PriceOnly) => {
+                Exogenous { position: first.to_vec(), arm_price: second.to_vec(), ..Default::default() }
+            }
+        }
+    }
+
+    /// The directional derivative of this subsystem's response at its last solution
+    /// along the prediction tangents `(first, second)`: implicit differentiation of the
+    /// local stationarity conditions, `H dtau = -(d grad / d predictions) . d`, with the
+    /// exact Hessian, then the tangents of positions and prices, all by dual-number
+    /// sweeps. Call after [`Self::respond`].
+    pub fn tangent(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Tangent> {
+        let seq = 2 * self.problem.samples();
+        for (what, s) in [("first tangent sequence", first), ("second tangent sequence", second)] {
+            if s.len() != seq {
+                return Err(crate::Error::Dimension { what: format!("{} {what}", self.subsystem), expected: seq, got: s.len() });
+            }
+            if s.iter().any(|v| !v.is_finite()) {
+                return Err(crate::Error::NonFinite(format!("{} {what}", self.subsystem)));
+            }
+        }
+        let d_exo = self.exogenous_tangent(first, second);
+        let n = self.tau.len();
+        let tau = self.tau.clone();
+        let is_arm = matches!(self.subsystem, Subsystem::Arm(_));
+        let pick = |sw: &crate::sweep::Sweep<crate::scalar::Dual<1>>| -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+            let g: Vec<f64> = sw.gradient().iter().map(|v| v.d[0]).collect();
+            if is_arm {
+                (g, sw.arm_positions(0).iter().map(|v| v.d[0]).collect(), sw.input_sensitivity(0).iter().map(|v| -v.d[0]).collect())
+            } else {
+                (g, sw.object_positions().iter().map(|v| v.d[0]).collect(), sw.anchor_sensitivity().iter().map(|v| -v.d[0]).collect())
+            }
+        };
+        let (gu, mut positions, mut price) = pick(self.ocp.directional(&self.problem, &tau, &[], &d_exo));
+        let mut torques = Vec::new();
+        if n > 0 {
+            if self.factors.is_none() {
+                let mut h = nalgebra::DMatrix::zeros(n, n);
+                self.ocp.hessian(&self.problem, &tau, &mut h);
+                self.factors = Some(h.lu());
+            }
+            let rhs = nalgebra::DVector::from_iterator(n, gu.iter().map(|v| -v));
+            let dtau = self
+                .factors
+                .as_ref()
+                .and_then(|f| f.solve(&rhs))
+                .filter(|d| d.iter().all(|v| v.is_finite()))
+                .ok_or_else(|| crate::Error::NonFinite(format!("{} local Hessian is singular", self.subsystem)))?;
+            torques = dtau.iter().copied().collect();
+            let (_, p_tau, b_tau) = pick(self.ocp.directional(&self.problem, &tau, &torques, &Exogenous::default()));
+            for (a, b) in positions.iter_mut().zip(&p_tau) {
+                *a += b;
+            }
+            for (a, b) in price.iter_mut().zip(&b_tau) {
+                *a += b;
+            }
+        }
+        Ok(Tangent { positions, price, torques })
     }
 }
 

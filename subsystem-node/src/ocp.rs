@@ -37,7 +37,22 @@ pub struct Ocp {
     pub exogenous: Exogenous,
     dual_exogenous: [Vec<HDual>; 4],
     dual_tau: Vec<HDual>,
+    tangent: Option<Box<Sweep<TDual>>>,
+    tangent_inputs: [Vec<TDual>; 5],
     evaluations: usize,
+}
+
+type TDual = Dual<1>;
+
+/// `value + tangent eps` per element; an empty `tangent` means zero, an empty `value`
+/// with a non-empty tangent means a zero value.
+fn to_tangent(value: &[f64], tangent: &[f64], dst: &mut Vec<TDual>) {
+    dst.clear();
+    let n = value.len().max(tangent.len());
+    if value.is_empty() && tangent.is_empty() {
+        return;
+    }
+    dst.extend((0..n).map(|i| TDual { v: value.get(i).copied().unwrap_or(0.0), d: [tangent.get(i).copied().unwrap_or(0.0)] }));
 }
 
 fn to_dual(src: &[f64], dst: &mut Vec<HDual>) {
@@ -54,6 +69,8 @@ impl Ocp {
             exogenous: Exogenous::default(),
             dual_exogenous: Default::default(),
             dual_tau: Vec::new(),
+            tangent: None,
+            tangent_inputs: Default::default(),
             evaluations: 0,
         }
     }
@@ -116,6 +133,36 @@ impl Ocp {
         let cost = self.sweep.forward(&inputs);
         self.sweep.reverse(&inputs);
         cost
+    }
+
+    /// The directional derivative of everything the sweep computes (cost, trajectories,
+    /// gradient, sensitivities) at `(tau, exogenous)` along `(d_tau, d_exogenous)`: the
+    /// same sweep on dual numbers. Read the tangents as `.d[0]` of the returned sweep's
+    /// outputs. Empty fields of `d_exogenous` (or an empty `d_tau`) mean zero.
+    pub fn directional(
+        &mut self,
+        problem: &Problem,
+        tau: &[f64],
+        d_tau: &[f64],
+        d_exogenous: &Exogenous,
+    ) -> &Sweep<Dual<1>> {
+        let cluster = self.sweep.cluster.clone();
+        let sweep = self.tangent.get_or_insert_with(|| Box::new(Sweep::new(problem, cluster)));
+        let e = &self.exogenous;
+        let [t, p, f, ap, op] = &mut self.tangent_inputs;
+        to_tangent(tau, d_tau, t);
+        if tau.is_empty() {
+            t.clear();
+        }
+        to_tangent(&e.position, &d_exogenous.position, p);
+        to_tangent(&e.force, &d_exogenous.force, f);
+        to_tangent(&e.arm_price, &d_exogenous.arm_price, ap);
+        to_tangent(&e.object_price, &d_exogenous.object_price, op);
+        let inputs = Inputs { tau_ff: t, exo_position: p, exo_force: f, arm_price: ap, object_price: op };
+        sweep.forward(&inputs);
+        sweep.reverse(&inputs);
+        self.evaluations += 1;
+        sweep
     }
 
     /// The exact Hessian of the objective at `tau`, into `out` (resized if needed).

@@ -1,0 +1,230 @@
+//! `coordinator`: the second level of a run as its own process.
+//!
+//! Creates the run's services for every subsystem of the scenario, waits for each node to
+//! register (with a deadline; the error names the missing ones), sends `Setup`, runs the
+//! coordination loop over iceoryx2, tells the nodes to shut down, solves the centralised
+//! problem in-process and writes `DIR/result.json`. Exit status: 0 converged, 2 ran but
+//! did not converge, 1 error.
+//!
+//! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
+
+mod ipc_transport;
+#[path = "../../subsystem-node/src/settings.rs"]
+mod settings;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use coordinator::centralized::{default_options, solve_centralized};
+use coordinator::coordination::{coordinate, CoordinationOptions, Method};
+use coordinator::report::{ProcessInfo, RunResult};
+use coordinator::transport::Transport;
+use protocol::ipc::{remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
+use protocol::{ProtocolError, RunId};
+use subsystem_node::model::Problem;
+use subsystem_node::scenario::{builtin, parse_scenario, Scenario};
+use tracing::{info, warn};
+
+use crate::ipc_transport::{node_specs, Iceoryx2Transport};
+use crate::settings::NodeSettings;
+
+/// The coordinator of an armada run: predicts the subsystems' interactions and prices
+/// and collects their answers over iceoryx2 shared memory until the prediction error
+/// converges.
+#[derive(Debug, Parser)]
+#[command(name = "coordinator", version, about)]
+struct Args {
+    /// Run id shared with the nodes (ASCII letters, digits, '-', '_'; at most 32).
+    #[arg(long, env = "ARMADA_RUN")]
+    run: RunId,
+    /// A built-in scenario (dual-arm, dual-arm-paper, ring-N) or a TOML file.
+    #[arg(default_value = "dual-arm")]
+    scenario: String,
+    /// Coordination method.
+    #[arg(long, value_enum, default_value_t = MethodArg::Anderson)]
+    method: MethodArg,
+    /// Anderson history depth.
+    #[arg(long, default_value_t = 10)]
+    depth: usize,
+    /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
+    #[arg(long)]
+    omega: Option<f64>,
+    /// Stopping tolerance on NSSE and step.
+    #[arg(long, default_value_t = 1e-12)]
+    tolerance: f64,
+    /// Outer iteration budget.
+    #[arg(long, default_value_t = 500)]
+    max_iterations: usize,
+    /// Wall-clock budget of the coordination (s).
+    #[arg(long, default_value_t = 600.0)]
+    max_seconds: f64,
+    /// Seconds to wait for every node to register.
+    #[arg(long, env = "ARMADA_WAIT_SECONDS", default_value_t = 60.0)]
+    wait_seconds: f64,
+    /// Seconds to wait for the responses of one round.
+    #[arg(long, env = "ARMADA_ROUND_SECONDS", default_value_t = 30.0)]
+    round_seconds: f64,
+    /// Output folder for result.json.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+}
+
+/// Coordination methods (SPEC §7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum MethodArg {
+    /// Anderson acceleration of the damped map, object-aware local problems (default).
+    Anderson,
+    /// Damped fixed-point iteration, object-aware local problems.
+    Relaxation,
+    /// The paper's scheme: prices fixed at zero (consistent, not optimal).
+    Paper,
+}
+
+impl Args {
+    fn options(&self) -> CoordinationOptions {
+        let method = match self.method {
+            MethodArg::Anderson => Method::Anderson { depth: self.depth, omega: self.omega },
+            MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
+            MethodArg::Paper => Method::Paper { omega: self.omega },
+        };
+        CoordinationOptions {
+            method,
+            tolerance: self.tolerance,
+            max_iterations: self.max_iterations,
+            max_seconds: self.max_seconds,
+            ..CoordinationOptions::default()
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    init_tracing();
+    match run(&args) {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("coordinator: error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Logging to stderr; `RUST_LOG` wins, else this binary's and the protocol's `info` and
+/// everybody else's (iceoryx2's) `warn`.
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,coordinator=info,protocol=info"));
+    let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_ansi(ansi).with_writer(std::io::stderr).try_init();
+}
+
+/// A built-in name or a TOML file (the same rule as `launch`).
+fn load_scenario(arg: &str) -> Result<Scenario> {
+    let path = Path::new(arg);
+    if arg.ends_with(".toml") || arg.contains('/') || path.is_file() {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read scenario file {}", path.display()))?;
+        parse_scenario(&text).with_context(|| format!("scenario file {}", path.display()))
+    } else {
+        builtin(arg).map_err(anyhow::Error::from)
+    }
+}
+
+fn seconds(what: &str, s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .with_context(|| format!("--{what} must be a positive number of seconds, got {s}"))
+}
+
+fn run(args: &Args) -> Result<ExitCode> {
+    let t0 = Instant::now();
+    let wait = seconds("wait-seconds", args.wait_seconds)?;
+    let round = seconds("round-seconds", args.round_seconds)?;
+    let scenario = load_scenario(&args.scenario)?;
+    let problem = Problem::new(&scenario);
+    let options = args.options();
+    options.validate()?;
+    let scenario_toml = scenario.to_toml().context("cannot write the scenario for the nodes")?;
+    let settings = NodeSettings::for_kind(options.method.local_kind()).encode();
+    let run = &args.run;
+
+    let specs = node_specs(&problem);
+    let link_options = CoordinatorOptions {
+        control_max_bytes: (scenario_toml.len() + settings.len() + 4096).max(CoordinatorOptions::default().control_max_bytes),
+        ..CoordinatorOptions::default()
+    };
+    let link = CoordinatorLink::create(run, &specs, &link_options)
+        .with_context(|| format!("cannot create the services of run {run}"))?;
+    let mut transport = Iceoryx2Transport::new(link, &problem, round);
+    let names: Vec<String> = specs.iter().map(|s| s.subsystem.to_string()).collect();
+    info!(run = %run, scenario = %scenario.name, nodes = ?names, "waiting for the nodes to register");
+    let registered = transport.wait_registrations(wait).with_context(|| {
+        format!("waiting up to {} s for the nodes of run {run} to register", wait.as_secs_f64())
+    })?;
+    for spec in &specs {
+        transport
+            .link()
+            .send_setup(spec.subsystem, &scenario_toml, &settings)
+            .with_context(|| format!("sending Setup to {}", spec.subsystem))?;
+    }
+    info!(run = %run, method = options.method.name(), "all nodes registered; coordinating");
+
+    let outcome = coordinate(&problem, &mut transport, &options);
+    let reason = match &outcome {
+        Ok(r) => format!("coordination {}", r.reason),
+        Err(e) => format!("coordinator error: {e}"),
+    };
+    transport.shutdown(&reason);
+    drop(transport);
+    let result = outcome.context("coordination over iceoryx2")?;
+
+    let central = solve_centralized(&problem, None, &default_options()).context("centralised solve")?;
+    let mut report = RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
+    report.processes.push(ProcessInfo { name: "coordinator".into(), pid: std::process::id() });
+    report
+        .processes
+        .extend(registered.iter().map(|r| ProcessInfo { name: r.subsystem.to_string(), pid: r.pid }));
+    report.wall_seconds = t0.elapsed().as_secs_f64();
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create output folder {}", args.out.display()))?;
+    let path = args.out.join("result.json");
+    std::fs::write(&path, report.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
+    info!(
+        status = %report.status,
+        iterations = report.iterations,
+        cost = report.cost,
+        centralized_cost = report.centralized_cost.unwrap_or(f64::NAN),
+        path = %path.display(),
+        "wrote result"
+    );
+    remove_leftovers(run);
+    Ok(if report.converged { ExitCode::SUCCESS } else { ExitCode::from(2) })
+}
+
+/// Removes the run's shared-memory leftovers once the nodes (told to shut down) are gone;
+/// gives up quietly after a short while (the last node out, or `launch`, removes them).
+fn remove_leftovers(run: &RunId) {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    loop {
+        match remove_run_leftovers(run) {
+            Ok(_) => return,
+            Err(ProtocolError::RunStillAlive { alive, .. }) if Instant::now() < deadline => {
+                // Nodes exit within milliseconds of Shutdown: a short, bounded retry.
+                let _ = alive;
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            Err(ProtocolError::RunStillAlive { alive, .. }) => {
+                info!(run = %run, alive, "nodes still up; they remove the run's leftovers");
+                return;
+            }
+            Err(e) => {
+                warn!(run = %run, error = %e, "could not remove the run's leftovers");
+                return;
+            }
+        }
+    }
+}

@@ -1,0 +1,297 @@
+//! `subsystem-node`: one subsystem of a run (an arm or the object) as its own process.
+//!
+//! Opens the services the coordinator created for this subsystem (waiting for them up to
+//! `--wait-seconds`, so a node may start first), registers, waits for `Setup` (scenario
+//! and settings), builds its local problem, then per round: waits for its predictions,
+//! solves warm-started from the previous round, answers with positions, prices (and an
+//! arm's torques). Every wait has a deadline and is woken by iceoryx2 events; the node
+//! exits on `Shutdown`, SIGINT/SIGTERM, when the coordinator dies, or after
+//! `--idle-seconds` without a message.
+//!
+//! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
+
+mod settings;
+
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use protocol::ipc::{remove_run_leftovers, NodeEvent, NodeLink, NodeOptions};
+use protocol::{
+    ControlToNode, ProtocolError, RoundRule, RunId, Setup, Shape, SolveStatus as WireStatus,
+    SolveSummary, SubsystemId, ToNode,
+};
+use subsystem_node::local::{LocalProblem, Response, Subsystem};
+use subsystem_node::model::Problem;
+use subsystem_node::scenario::parse_scenario;
+use subsystem_node::solver::SolveStatus;
+use tracing::{debug, info, warn};
+
+use crate::settings::NodeSettings;
+
+/// One subsystem of an armada run: solves its local problem each round for the
+/// coordinator of the run (over iceoryx2 shared memory).
+#[derive(Debug, Parser)]
+#[command(name = "subsystem-node", version, about)]
+struct Args {
+    /// Run id shared with the coordinator (ASCII letters, digits, '-', '_'; at most 32).
+    #[arg(long, env = "ARMADA_RUN")]
+    run: RunId,
+    /// Which subsystem this node is: arm-1, arm-2, ..., or object.
+    #[arg(long, env = "ARMADA_SUBSYSTEM")]
+    subsystem: SubsystemId,
+    /// Seconds to wait for the coordinator's services to appear (the node may start
+    /// first).
+    #[arg(long, env = "ARMADA_WAIT_SECONDS", default_value_t = 60.0)]
+    wait_seconds: f64,
+    /// Seconds without any message from the coordinator after which the node gives up.
+    #[arg(long, env = "ARMADA_IDLE_SECONDS", default_value_t = 600.0)]
+    idle_seconds: f64,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    init_tracing();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("subsystem-node {}: error: {err:#}", args.subsystem);
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// Logging to stderr; `RUST_LOG` wins, else this binary's and the protocol's `info` and
+/// everybody else's (iceoryx2's) `warn`.
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("warn,subsystem_node=info,protocol=info")
+    });
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+fn seconds(what: &str, s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .ok()
+        .filter(|d| !d.is_zero())
+        .with_context(|| format!("--{what} must be a positive number of seconds, got {s}"))
+}
+
+/// How the node's session ended without an error.
+#[derive(Debug)]
+enum End {
+    /// The coordinator said stop.
+    Shutdown(String),
+    /// SIGINT or SIGTERM.
+    Signal,
+}
+
+fn run(args: &Args) -> Result<()> {
+    let wait = seconds("wait-seconds", args.wait_seconds)?;
+    let idle = seconds("idle-seconds", args.idle_seconds)?;
+    let (run, id) = (&args.run, args.subsystem);
+    info!(run = %run, subsystem = %id, "waiting for the coordinator's services");
+    let options = NodeOptions { open_timeout: wait, ..NodeOptions::default() };
+    // The response shape comes with `Setup`: open with a placeholder capacity and size the
+    // publisher once the scenario is known.
+    let mut link = NodeLink::open(run, id, 1, &options).with_context(|| {
+        format!(
+            "{id} cannot join run {run} (is its coordinator up, and does its scenario have {id}?)"
+        )
+    })?;
+    let ended = session(&mut link, idle);
+    drop(link);
+    if ended.is_err() {
+        // The coordinator (which removes the run's leftovers) may be gone: the last process
+        // of the run removes them; others still use them.
+        match remove_run_leftovers(run) {
+            Ok(_) | Err(ProtocolError::RunStillAlive { .. }) => {}
+            Err(e) => warn!(run = %run, error = %e, "could not remove the run's leftovers"),
+        }
+    }
+    match ended? {
+        End::Shutdown(reason) => info!(subsystem = %id, %reason, "shut down by the coordinator"),
+        End::Signal => info!(subsystem = %id, "termination requested by signal"),
+    }
+    Ok(())
+}
+
+/// The local problem of this node once `Setup` arrived, with its message shapes and a
+/// reusable response buffer.
+#[derive(Debug)]
+struct Worker {
+    local: LocalProblem,
+    prediction: Shape,
+    response: Shape,
+    samples: usize,
+    payload: Vec<f64>,
+}
+
+impl Worker {
+    fn new(id: SubsystemId, setup: &Setup) -> Result<Self> {
+        let settings = NodeSettings::decode(&setup.settings).context("settings in Setup")?;
+        let scenario = parse_scenario(&setup.scenario_toml).context("scenario in Setup")?;
+        let problem = Problem::new(&scenario);
+        let arms = problem.arm_count();
+        let subsystem = match id {
+            SubsystemId::Object => Subsystem::Object,
+            SubsystemId::Arm(i) if (i.get() as usize) <= arms => Subsystem::Arm(i.get() as usize - 1),
+            SubsystemId::Arm(_) => bail!(
+                "subsystem {id} is not part of scenario {:?}: it has {arms} arms (arm-1 .. arm-{arms}) and the object",
+                scenario.name
+            ),
+        };
+        let local = LocalProblem::new(&problem, subsystem, settings.local_kind, settings.solver)
+            .with_context(|| format!("local problem of {id}"))?;
+        let samples = problem.samples();
+        let shape = |n: usize| -> Result<Shape> {
+            Ok(Shape::new(n as u32, u32::try_from(samples).context("samples exceed u32")?))
+        };
+        let (prediction, response) = (shape(2)?, shape(response_sequences(id))?);
+        anyhow::ensure!(
+            2 * problem.intervals <= 2 * samples,
+            "torques of {id} do not fit in one sequence"
+        );
+        let len = response.payload_len().context("response too large")?;
+        info!(
+            subsystem = %id,
+            scenario = %scenario.name,
+            kind = ?settings.local_kind,
+            samples,
+            "set up"
+        );
+        Ok(Self { local, prediction, response, samples, payload: vec![0.0; len] })
+    }
+
+    /// Solves round `round` and fills `self.payload`; returns the summary.
+    fn solve(&mut self, data: &[f64]) -> Result<SolveSummary, subsystem_node::Error> {
+        let seq = 2 * self.samples;
+        let (first, second) = data.split_at(seq);
+        let r = self.local.respond(first, second)?;
+        self.fill(&r);
+        Ok(summary(&r))
+    }
+
+    /// Layout (see `docs/processes.md`): positions, prices, and for an arm its `2N`
+    /// torques zero-padded to a third sequence.
+    fn fill(&mut self, r: &Response) {
+        let seq = 2 * self.samples;
+        self.payload.fill(0.0);
+        self.payload[..seq].copy_from_slice(&r.positions);
+        self.payload[seq..2 * seq].copy_from_slice(&r.price);
+        if !r.torques.is_empty() {
+            self.payload[2 * seq..2 * seq + r.torques.len()].copy_from_slice(&r.torques);
+        }
+    }
+}
+
+/// Response sequences: arms send positions, prices and torques; the object no torques.
+fn response_sequences(id: SubsystemId) -> usize {
+    match id {
+        SubsystemId::Arm(_) => 3,
+        SubsystemId::Object => 2,
+    }
+}
+
+fn summary(r: &Response) -> SolveSummary {
+    SolveSummary {
+        local_cost: r.cost,
+        iterations: u32::try_from(r.report.iterations).unwrap_or(u32::MAX),
+        status: match r.report.status {
+            SolveStatus::Converged => WireStatus::Converged,
+            SolveStatus::MaxIterations => WireStatus::MaxIterations,
+            SolveStatus::MaxTime => WireStatus::MaxTime,
+            SolveStatus::Stalled => WireStatus::Stalled,
+            SolveStatus::Diverged => WireStatus::Failed,
+        },
+        gradient_norm: r.report.gradient_norm,
+        solve_seconds: r.report.seconds,
+    }
+}
+
+/// Waits for `Setup`, then serves rounds until the session ends.
+fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
+    let id = link.subsystem();
+    let mut worker = loop {
+        match link.wait(Instant::now() + idle).context("waiting for Setup")? {
+            None => bail!("no Setup from the coordinator within {} s", idle.as_secs_f64()),
+            Some(NodeEvent::Control(ControlToNode::Setup(setup))) => {
+                let worker = Worker::new(id, &setup)?;
+                link.set_response_capacity(worker.payload.len())
+                    .context("sizing the response publisher")?;
+                break worker;
+            }
+            Some(NodeEvent::Control(ControlToNode::Shutdown(s))) => return Ok(End::Shutdown(s.reason)),
+            Some(NodeEvent::Prediction(_)) => warn!(subsystem = %id, "prediction before Setup dropped"),
+            Some(NodeEvent::CoordinatorDied) => bail!("the coordinator died before sending Setup"),
+            Some(NodeEvent::TerminationRequested) => return Ok(End::Signal),
+        }
+    };
+
+    let mut next_round = 0u64;
+    loop {
+        let event = link.wait(Instant::now() + idle).context("waiting for predictions")?;
+        let received = match event {
+            None => bail!("no message from the coordinator for {} s; giving up", idle.as_secs_f64()),
+            Some(NodeEvent::Prediction(p)) => p,
+            Some(NodeEvent::Control(ControlToNode::Shutdown(s))) => return Ok(End::Shutdown(s.reason)),
+            Some(NodeEvent::Control(ControlToNode::Setup(_))) => {
+                warn!(subsystem = %id, "second Setup ignored");
+                continue;
+            }
+            Some(NodeEvent::CoordinatorDied) => bail!("the coordinator died (round {next_round})"),
+            Some(NodeEvent::TerminationRequested) => return Ok(End::Signal),
+        };
+        let prediction = match link.decode(&received, RoundRule::AtLeast(next_round), worker.prediction) {
+            Ok(ToNode::Predict(p)) => p,
+            Ok(ToNode::Shutdown { round, .. }) => {
+                return Ok(End::Shutdown(format!("shutdown on the prediction channel at round {round}")))
+            }
+            Err(ProtocolError::RoundMismatch { got, .. }) => {
+                debug!(subsystem = %id, got, next_round, "stale prediction dropped");
+                continue;
+            }
+            Err(e @ ProtocolError::NonceMismatch { .. }) => {
+                warn!(subsystem = %id, error = %e, "prediction of another session dropped");
+                continue;
+            }
+            Err(e) => return Err(e).context("invalid prediction"),
+        };
+        let round = prediction.round;
+        match worker.solve(prediction.data) {
+            Ok(summary) => {
+                link.send_response(round, worker.response, summary, &worker.payload)
+                    .with_context(|| format!("sending the response of round {round}"))?;
+                debug!(
+                    subsystem = %id,
+                    round,
+                    iterations = summary.iterations,
+                    cost = summary.local_cost,
+                    seconds = summary.solve_seconds,
+                    "round answered"
+                );
+            }
+            Err(e) => {
+                // Tell the coordinator at once instead of letting its round time out.
+                worker.payload.fill(0.0);
+                let failed = SolveSummary {
+                    local_cost: f64::NAN,
+                    iterations: 0,
+                    status: WireStatus::Failed,
+                    gradient_norm: f64::NAN,
+                    solve_seconds: 0.0,
+                };
+                if let Err(send) = link.send_response(round, worker.response, failed, &worker.payload) {
+                    warn!(subsystem = %id, error = %send, "could not report the failed solve");
+                }
+                return Err(e).with_context(|| format!("local solve of round {round}"));
+            }
+        }
+        next_round = round + 1;
+    }
+}

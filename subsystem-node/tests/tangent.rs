@@ -1,0 +1,115 @@
+//! The Jacobian-vector products of the local response maps (implicit differentiation
+//! of the local solves) against central finite differences of re-solved local
+//! problems.
+
+mod common;
+
+use common::{problem, Rng};
+use subsystem_node::local::{default_options, LocalKind, LocalProblem, Subsystem};
+use subsystem_node::model::Problem;
+use subsystem_node::ocp::Ocp;
+use subsystem_node::sweep::Cluster;
+
+/// Consistent predictions of the coupled model at the initial guess, for `subsystem`.
+fn predictions(p: &Problem, subsystem: Subsystem, kind: LocalKind) -> (Vec<f64>, Vec<f64>) {
+    let guess: Vec<f64> = p.scenario.initial_guess().iter().flat_map(|g| (0..p.intervals).flat_map(move |_| *g)).collect();
+    let mut c = Ocp::new(p, Cluster::coupled(p));
+    c.gradient(&guess);
+    let sw = c.sweep();
+    let na = p.arm_count();
+    let seq = 2 * p.samples();
+    let beta: Vec<Vec<f64>> = (0..na).map(|a| sw.input_sensitivity(a).iter().map(|v| -v).collect()).collect();
+    match (subsystem, kind) {
+        (Subsystem::Arm(i), LocalKind::ObjectAware) => {
+            let kbar = subsystem_node::local::stiffness_without(p, Some(i));
+            let det = kbar[0][0] * kbar[1][1] - kbar[0][1] * kbar[1][0];
+            let inv = [[kbar[1][1] / det, -kbar[0][1] / det], [-kbar[1][0] / det, kbar[0][0] / det]];
+            let mut zb = vec![0.0; seq];
+            let mut bs = vec![0.0; seq];
+            for j in (0..na).filter(|&j| j != i) {
+                let k = p.arms[j].stiffness;
+                let z = sw.arm_positions(j);
+                for n in 0..p.samples() {
+                    let f = [k[0][0] * z[2 * n] + k[0][1] * z[2 * n + 1], k[1][0] * z[2 * n] + k[1][1] * z[2 * n + 1]];
+                    zb[2 * n] += inv[0][0] * f[0] + inv[0][1] * f[1];
+                    zb[2 * n + 1] += inv[1][0] * f[0] + inv[1][1] * f[1];
+                }
+                for (b, v) in bs.iter_mut().zip(&beta[j]) {
+                    *b += v;
+                }
+            }
+            (zb, bs)
+        }
+        (Subsystem::Arm(i), LocalKind::PriceOnly) => {
+            let k = p.arms[i].stiffness;
+            let beta_o = sw.anchor_sensitivity().chunks_exact(2).flat_map(|s| [-(k[0][0] * s[0] + k[0][1] * s[1]), -(k[1][0] * s[0] + k[1][1] * s[1])]).collect();
+            (sw.object_positions().to_vec(), beta_o)
+        }
+        (Subsystem::Object, _) => {
+            let mut a = vec![0.0; seq];
+            for j in 0..na {
+                let k = p.arms[j].stiffness;
+                let z = sw.arm_positions(j);
+                for n in 0..p.samples() {
+                    a[2 * n] += k[0][0] * z[2 * n] + k[0][1] * z[2 * n + 1];
+                    a[2 * n + 1] += k[1][0] * z[2 * n] + k[1][1] * z[2 * n + 1];
+                }
+            }
+            (a, (0..seq).map(|i| beta.iter().map(|b| b[i]).sum()).collect())
+        }
+    }
+}
+
+fn check(name: &str, subsystem: Subsystem, kind: LocalKind, seed: u64) {
+    let p = problem(name);
+    let mut rng = Rng(seed);
+    let (first, second) = predictions(&p, subsystem, kind);
+    let mut options = default_options(kind);
+    options.step_tolerance = 1e-13;
+    let mut local = LocalProblem::new(&p, subsystem, kind, options).unwrap();
+    local.respond(&first, &second).unwrap();
+    let d1: Vec<f64> = first.iter().map(|_| 1e-3 * rng.sym()).collect();
+    let d2: Vec<f64> = second.iter().map(|v| 1e-2 * rng.sym() * v.abs().max(1.0)).collect();
+    let t = local.tangent(&d1, &d2).unwrap();
+    let solution = local.torques().to_vec();
+    let eps = 1e-4;
+    let mut at = |s: f64| {
+        let mut l = local.clone();
+        l.set_torques(&solution).unwrap();
+        let f: Vec<f64> = first.iter().zip(&d1).map(|(a, b)| a + s * b).collect();
+        let g: Vec<f64> = second.iter().zip(&d2).map(|(a, b)| a + s * b).collect();
+        l.respond(&f, &g).unwrap()
+    };
+    let plus = at(eps);
+    let minus = at(-eps);
+    for (what, tangent, a, b) in [
+        ("positions", &t.positions, &plus.positions, &minus.positions),
+        ("price", &t.price, &plus.price, &minus.price),
+        ("torques", &t.torques, &plus.torques, &minus.torques),
+    ] {
+        if tangent.is_empty() {
+            continue;
+        }
+        let fd: Vec<f64> = a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * eps)).collect();
+        let scale = fd.iter().fold(1e-12f64, |m, v| m.max(v.abs()));
+        let err = tangent.iter().zip(&fd).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale;
+        eprintln!("{name} {subsystem} {kind:?} {what}: relative error {err:e} (scale {scale:e})");
+        assert!(err <= 1e-5, "{name} {subsystem} {kind:?} tangent of {what}: relative error {err:e}");
+    }
+}
+
+#[test]
+fn object_aware_arm_tangent_matches_fd() {
+    check("ring-4", Subsystem::Arm(1), LocalKind::ObjectAware, 3);
+    check("dual-arm", Subsystem::Arm(0), LocalKind::ObjectAware, 4);
+}
+
+#[test]
+fn price_only_arm_tangent_matches_fd() {
+    check("dual-arm", Subsystem::Arm(1), LocalKind::PriceOnly, 5);
+}
+
+#[test]
+fn object_tangent_matches_fd() {
+    check("ring-4", Subsystem::Object, LocalKind::ObjectAware, 6);
+}
