@@ -1,11 +1,11 @@
 //! The centralised reference solve of `dual-arm` and `ring-8`, and one in-process
 //! coordination run of `dual-arm` per method.
 
-use criterion::{criterion_group, criterion_main, Criterion};
-use std::hint::black_box;
 use coordinator::centralized::{default_options, solve_centralized};
 use coordinator::coordination::{coordinate, CoordinationOptions, Method};
 use coordinator::transport::InProcess;
+use criterion::{criterion_group, criterion_main, Criterion};
+use std::hint::black_box;
 use subsystem_node::local::default_options as local_options;
 use subsystem_node::model::Problem;
 use subsystem_node::scenario::builtin;
@@ -18,15 +18,27 @@ fn bench(c: &mut Criterion) {
         });
     }
     let p = Problem::new(&builtin("dual-arm").unwrap());
-    for method in [Method::Anderson { depth: 10, omega: None }, Method::NewtonKrylov { krylov: 40 }] {
-        c.bench_function(&format!("dual-arm/hierarchical_{}_in_process", method.name()), |b| {
-            b.iter(|| {
-                let kind = method.local_kind();
-                let mut t = InProcess::new(&p, kind, local_options(kind)).unwrap();
-                let options = CoordinationOptions { method, ..CoordinationOptions::default() };
-                black_box(coordinate(&p, &mut t, &options).unwrap())
-            })
-        });
+    for method in [
+        Method::Anderson {
+            depth: 10,
+            omega: None,
+        },
+        Method::NewtonKrylov { krylov: 40 },
+    ] {
+        c.bench_function(
+            &format!("dual-arm/hierarchical_{}_in_process", method.name()),
+            |b| {
+                b.iter(|| {
+                    let kind = method.local_kind();
+                    let mut t = InProcess::new(&p, kind, local_options(kind)).unwrap();
+                    let options = CoordinationOptions {
+                        method,
+                        ..CoordinationOptions::default()
+                    };
+                    black_box(coordinate(&p, &mut t, &options).unwrap())
+                })
+            },
+        );
     }
 }
 

@@ -71,13 +71,21 @@ pub const CONDITIONING_LIMIT: usize = 800;
 /// one nearest the guess (J = 344.37), which every cautious method, hierarchical or
 /// centralised, reaches.
 pub fn default_options() -> SolverOptions {
-    SolverOptions { max_iterations: 5000, max_seconds: 600.0, trust_radius: 0.5, ..SolverOptions::default() }
+    SolverOptions {
+        max_iterations: 5000,
+        max_seconds: 600.0,
+        trust_radius: 0.5,
+        ..SolverOptions::default()
+    }
 }
 
 /// The paper's centralised gradient method, for comparison.
 pub fn gradient_options(step_size: f64, threshold: f64, max_iterations: usize) -> SolverOptions {
     SolverOptions {
-        method: LocalMethod::Gradient { step_size, threshold },
+        method: LocalMethod::Gradient {
+            step_size,
+            threshold,
+        },
         max_iterations,
         ..default_options()
     }
@@ -98,7 +106,10 @@ pub fn conditioning(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> Conditioni
     let mut h = DMatrix::zeros(0, 0);
     ocp.hessian(problem, tau, &mut h);
     let eig = h.symmetric_eigenvalues();
-    Conditioning { min_eigenvalue: eig.min(), max_eigenvalue: eig.max() }
+    Conditioning {
+        min_eigenvalue: eig.min(),
+        max_eigenvalue: eig.max(),
+    }
 }
 
 /// Solves the centralised problem from `start` (the SPEC initial guess if `None`).
@@ -115,8 +126,15 @@ pub fn solve_centralized(
     let mut ocp = Ocp::new(problem, Cluster::coupled(problem));
     ocp.check(&tau)?;
     let report = solve(problem, &mut ocp, &mut tau, options);
-    let conditioning =
-        (tau.len() <= CONDITIONING_LIMIT && report.cost.is_finite()).then(|| conditioning(problem, &mut ocp, &tau));
+    let conditioning = (tau.len() <= CONDITIONING_LIMIT && report.cost.is_finite())
+        .then(|| conditioning(problem, &mut ocp, &tau));
     let (cost, trajectory) = coupled_trajectory(problem, &tau)?;
-    Ok(CentralizedSolution { torques: tau, report, cost, trajectory, conditioning, seconds: t0.elapsed().as_secs_f64() })
+    Ok(CentralizedSolution {
+        torques: tau,
+        report,
+        cost,
+        trajectory,
+        conditioning,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
 }

@@ -5,7 +5,8 @@
 //!
 //! | method | local problems | `w` | update |
 //! |---|---|---|---|
-//! | `anderson` | object-aware | `(z^_oi, beta^_i)` per arm | Anderson(depth) on `G(w) = w + omega e(w)`, `omega = 1/n` |
+//! | `newton-krylov` (default) | object-aware | `(z^_oi, beta^_i)` per arm | GMRES on `(dF/dw - I) d = -e` with tangent rounds, trust radius, backtracking on `|e|`; an Anderson step where Newton did not halve the error |
+//! | `anderson` | object-aware | same | Anderson(depth) on `G(w) = w + omega e(w)`, `omega = 1/n` |
 //! | `relaxation` | object-aware | same | `w <- w + omega e` |
 //! | `paper` | price-only, prices 0 | `(r^, z^_oi)` | `w <- w + omega e` (the interaction-prediction iteration with prices fixed at zero) |
 //!
@@ -32,7 +33,7 @@ use crate::transport::{Request, RequestKind, Transport};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
-    /// Anderson acceleration of the damped fixed-point map (default).
+    /// Anderson acceleration of the damped fixed-point map.
     Anderson {
         /// History depth.
         depth: usize,
@@ -73,7 +74,9 @@ impl Method {
     /// Which local problem the arms solve under this method.
     pub fn local_kind(&self) -> LocalKind {
         match self {
-            Self::Anderson { .. } | Self::Relaxation { .. } | Self::NewtonKrylov { .. } => LocalKind::ObjectAware,
+            Self::Anderson { .. } | Self::Relaxation { .. } | Self::NewtonKrylov { .. } => {
+                LocalKind::ObjectAware
+            }
             Self::Paper { .. } => LocalKind::PriceOnly,
         }
     }
@@ -85,8 +88,9 @@ impl Method {
 }
 
 impl Default for Method {
+    /// Newton–Krylov: it beats Anderson on every scenario measured (see ARCHITECTURE.md).
     fn default() -> Self {
-        Self::Anderson { depth: 10, omega: None }
+        Self::NewtonKrylov { krylov: 40 }
     }
 }
 
@@ -107,14 +111,25 @@ pub struct CoordinationOptions {
 
 impl Default for CoordinationOptions {
     fn default() -> Self {
-        Self { method: Method::default(), tolerance: 1e-12, max_iterations: 500, max_seconds: 600.0, stall_iterations: 60 }
+        Self {
+            method: Method::default(),
+            tolerance: 1e-12,
+            max_iterations: 500,
+            max_seconds: 600.0,
+            stall_iterations: 60,
+        }
     }
 }
 
 impl CoordinationOptions {
     /// Checks the settings; errors name the setting.
     pub fn validate(&self) -> Result<()> {
-        let bad = |field: &str, reason: &str| Err(Error::Setting { field: field.into(), reason: reason.into() });
+        let bad = |field: &str, reason: &str| {
+            Err(Error::Setting {
+                field: field.into(),
+                reason: reason.into(),
+            })
+        };
         if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
             return bad("tolerance", "must be a positive number");
         }
@@ -229,11 +244,20 @@ impl Layout {
     // Object-aware: [z_o1, beta_1, z_o2, beta_2, ...].
     // Price-only: [r, sigma, z_o1, beta_1, ...] (prices zero and unused without them).
     fn len(&self) -> usize {
-        let blocks = 2 * self.arms + if self.kind == LocalKind::PriceOnly { 2 } else { 0 };
+        let blocks = 2 * self.arms
+            + if self.kind == LocalKind::PriceOnly {
+                2
+            } else {
+                0
+            };
         blocks * self.seq
     }
     fn arm_base(&self, a: usize) -> usize {
-        let off = if self.kind == LocalKind::PriceOnly { 2 } else { 0 };
+        let off = if self.kind == LocalKind::PriceOnly {
+            2
+        } else {
+            0
+        };
         (off + 2 * a) * self.seq
     }
     fn z(&self, a: usize) -> std::ops::Range<usize> {
@@ -283,7 +307,10 @@ fn inverse2(k: &[[f64; 2]; 2]) -> Option<[[f64; 2]; 2]> {
     if det.abs() <= 1e-300 || !det.is_finite() {
         return None;
     }
-    Some([[k[1][1] / det, -k[0][1] / det], [-k[1][0] / det, k[0][0] / det]])
+    Some([
+        [k[1][1] / det, -k[0][1] / det],
+        [-k[1][0] / det, k[0][0] / det],
+    ])
 }
 
 /// Builds the subsystems' predictions (requests) from `w`.
@@ -310,7 +337,12 @@ impl RequestBuilder {
         self.object_first.iter_mut().for_each(|v| *v = 0.0);
         self.object_second.iter_mut().for_each(|v| *v = 0.0);
         for a in 0..na {
-            add_k_times(&problem.arms[a].stiffness, &w[layout.z(a)], &mut self.object_first, 1.0);
+            add_k_times(
+                &problem.arms[a].stiffness,
+                &w[layout.z(a)],
+                &mut self.object_first,
+                1.0,
+            );
             if layout.prices {
                 for (o, b) in self.object_second.iter_mut().zip(&w[layout.beta(a)]) {
                     *o += b;
@@ -322,7 +354,12 @@ impl RequestBuilder {
                 for a in 0..na {
                     // zb_a = Kbar_a^{-1} (A - K_a z_oa); bs_a = sum - beta_a.
                     let mut others = self.object_first.clone();
-                    add_k_times(&problem.arms[a].stiffness, &w[layout.z(a)], &mut others, -1.0);
+                    add_k_times(
+                        &problem.arms[a].stiffness,
+                        &w[layout.z(a)],
+                        &mut others,
+                        -1.0,
+                    );
                     let kbar = subsystem_node::local::stiffness_without(problem, Some(a));
                     let first = &mut self.arm_first[a];
                     match inverse2(&kbar) {
@@ -333,7 +370,11 @@ impl RequestBuilder {
                         None => first.iter_mut().for_each(|v| *v = 0.0),
                     }
                     let second = &mut self.arm_second[a];
-                    for ((s, t), b) in second.iter_mut().zip(&self.object_second).zip(&w[layout.beta(a)]) {
+                    for ((s, t), b) in second
+                        .iter_mut()
+                        .zip(&self.object_second)
+                        .zip(&w[layout.beta(a)])
+                    {
                         *s = t - b;
                     }
                 }
@@ -382,13 +423,20 @@ struct Anderson {
 
 impl Anderson {
     fn new(depth: usize) -> Self {
-        Self { depth, dw: VecDeque::new(), df: VecDeque::new(), last: None }
+        Self {
+            depth,
+            dw: VecDeque::new(),
+            df: VecDeque::new(),
+            last: None,
+        }
     }
 
     fn next(&mut self, w: &[f64], f: &[f64], scale: &[f64]) -> Vec<f64> {
         if let Some((lw, lf)) = self.last.take() {
-            self.dw.push_back(w.iter().zip(&lw).map(|(a, b)| a - b).collect());
-            self.df.push_back(f.iter().zip(&lf).map(|(a, b)| a - b).collect());
+            self.dw
+                .push_back(w.iter().zip(&lw).map(|(a, b)| a - b).collect());
+            self.df
+                .push_back(f.iter().zip(&lf).map(|(a, b)| a - b).collect());
             if self.dw.len() > self.depth {
                 self.dw.pop_front();
                 self.df.pop_front();
@@ -464,9 +512,16 @@ pub fn coordinate_from(
     let na = problem.arm_count();
     let seq = 2 * problem.samples();
     let method = options.method;
-    let layout = Layout { arms: na, seq, kind: method.local_kind(), prices: method.has_prices() };
+    let layout = Layout {
+        arms: na,
+        seq,
+        kind: method.local_kind(),
+        prices: method.has_prices(),
+    };
     let omega = match method {
-        Method::Anderson { omega, .. } | Method::Relaxation { omega } => omega.unwrap_or(1.0 / na as f64),
+        Method::Anderson { omega, .. } | Method::Relaxation { omega } => {
+            omega.unwrap_or(1.0 / na as f64)
+        }
         Method::Paper { omega } => omega.unwrap_or(1.0),
         Method::NewtonKrylov { .. } => 1.0,
     };
@@ -513,8 +568,14 @@ pub fn coordinate_from(
     let position_ranges = layout.position_ranges();
     let price_ranges = layout.price_ranges();
     let rms = |ranges: &[std::ops::Range<usize>], v: &[f64]| -> f64 {
-        let (s, n) = ranges.iter().fold((0.0, 0usize), |(s, n), r| (s + sq(&v[r.clone()]), n + r.len()));
-        if n == 0 { 1.0 } else { (s / n as f64).sqrt().max(1e-12) }
+        let (s, n) = ranges.iter().fold((0.0, 0usize), |(s, n), r| {
+            (s + sq(&v[r.clone()]), n + r.len())
+        });
+        if n == 0 {
+            1.0
+        } else {
+            (s / n as f64).sqrt().max(1e-12)
+        }
     };
     let mut scale = vec![1.0; layout.len()];
     {
@@ -532,8 +593,9 @@ pub fn coordinate_from(
     let mut builder = RequestBuilder::new(&layout);
     let mut anderson = Anderson::new(match method {
         Method::Anderson { depth, .. } => depth,
-        _ => 0,
+        _ => 10,
     });
+    let mut last_residual: Option<f64> = None;
     let mut history = Vec::new();
     let mut rounds = 0usize;
     let mut torques = guess.clone();
@@ -568,7 +630,8 @@ pub fn coordinate_from(
             if layout.prices {
                 f_w[layout.beta(a)].copy_from_slice(&responses[a].price);
             }
-            torques[a * 2 * problem.intervals..(a + 1) * 2 * problem.intervals].copy_from_slice(&responses[a].torques);
+            torques[a * 2 * problem.intervals..(a + 1) * 2 * problem.intervals]
+                .copy_from_slice(&responses[a].torques);
         }
         if layout.kind == LocalKind::PriceOnly {
             f_w[layout.r()].copy_from_slice(&responses[na].positions);
@@ -581,7 +644,11 @@ pub fn coordinate_from(
         let (mut ez, mut dz, mut nz) = (0.0, 0.0, 0usize);
         for r in &position_ranges {
             ez += sq(&e[r.clone()]);
-            dz += f_w[r.clone()].iter().zip(&z0[r.clone()]).map(|(a, b)| (a - b).powi(2)).sum::<f64>();
+            dz += f_w[r.clone()]
+                .iter()
+                .zip(&z0[r.clone()])
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>();
             nz += r.len();
         }
         let nsse_z = ez / dz.max(nz as f64 * 1e-12);
@@ -598,12 +665,40 @@ pub fn coordinate_from(
         let g: Vec<f64> = e.iter().map(|v| omega * v).collect();
         let w_new = match method {
             Method::Anderson { .. } => anderson.next(&w, &g, &scale),
+            Method::NewtonKrylov { .. }
+                if last_residual.is_some_and(|last| scaled_norm(&e, &scale) > 0.5 * last) =>
+            {
+                // Newton did not halve the error: an Anderson step (whose history holds
+                // every iterate, Newton's included) for this iteration.
+                last_residual = Some(scaled_norm(&e, &scale));
+                anderson.next(
+                    &w,
+                    &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
+                    &scale,
+                )
+            }
             Method::NewtonKrylov { krylov } => {
                 let residual = scaled_norm(&e, &scale);
+                anderson.next(
+                    &w,
+                    &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
+                    &scale,
+                );
+                last_residual = Some(residual);
                 let rho = residual / *first_residual.get_or_insert(residual.max(1e-300));
                 let forcing = rho.sqrt().clamp(1e-10, 0.1);
                 let step = newton_krylov_step(
-                    problem, &layout, &mut builder, transport, &w, &e, &scale, krylov, forcing, &mut radius, &mut rounds,
+                    problem,
+                    &layout,
+                    &mut builder,
+                    transport,
+                    &w,
+                    &e,
+                    &scale,
+                    krylov,
+                    forcing,
+                    &mut radius,
+                    &mut rounds,
                 )?;
                 inner_rounds += step.rounds;
                 pending = step.responses;
@@ -611,9 +706,12 @@ pub fn coordinate_from(
             }
             _ => w.iter().zip(&g).map(|(a, b)| a + b).collect(),
         };
-        let step = sq(&w_new.iter().zip(&w).map(|(a, b)| a - b).collect::<Vec<_>>()).sqrt() / sq(&w).sqrt().max(1.0);
+        let step = sq(&w_new.iter().zip(&w).map(|(a, b)| a - b).collect::<Vec<_>>()).sqrt()
+            / sq(&w).sqrt().max(1.0);
         let (cost, _) = coupled_trajectory(problem, &torques)?;
-        let local_ok = responses.iter().all(|r| r.report.status == SolveStatus::Converged);
+        let local_ok = responses
+            .iter()
+            .all(|r| r.report.status == SolveStatus::Converged);
         let record = IterationRecord {
             iteration,
             nsse_z,
@@ -638,11 +736,17 @@ pub fn coordinate_from(
         let error = nsse_z.max(nsse_beta.unwrap_or(0.0));
         let start_error = *first_error.get_or_insert(error.max(1e-300));
         let diverged = if !error.is_finite() || !step.is_finite() {
-            Some(format!("prediction error or step became non-finite at iteration {iteration}"))
+            Some(format!(
+                "prediction error or step became non-finite at iteration {iteration}"
+            ))
         } else if !cost.total().is_finite() {
-            Some(format!("the coupled model's cost became non-finite at iteration {iteration}"))
+            Some(format!(
+                "the coupled model's cost became non-finite at iteration {iteration}"
+            ))
         } else if error > 1e6 * start_error.max(1e-12) {
-            Some(format!("prediction error grew to {error:e} (started at {start_error:e})"))
+            Some(format!(
+                "prediction error grew to {error:e} (started at {start_error:e})"
+            ))
         } else {
             None
         };
@@ -651,7 +755,10 @@ pub fn coordinate_from(
             reason = why;
             break;
         }
-        if nsse_z <= options.tolerance && nsse_beta.unwrap_or(0.0) <= options.tolerance && step <= options.tolerance {
+        if nsse_z <= options.tolerance
+            && nsse_beta.unwrap_or(0.0) <= options.tolerance
+            && step <= options.tolerance
+        {
             if local_ok {
                 status = CoordinationStatus::Converged;
                 reason = format!("NSSE and step at most {:e}", options.tolerance);
@@ -664,7 +771,10 @@ pub fn coordinate_from(
             best_at = iteration;
         } else if iteration - best_at >= options.stall_iterations {
             status = CoordinationStatus::Stalled;
-            reason = format!("no progress for {} iterations (best {best:e})", options.stall_iterations);
+            reason = format!(
+                "no progress for {} iterations (best {best:e})",
+                options.stall_iterations
+            );
             break;
         }
         w = w_new;
@@ -718,7 +828,11 @@ fn response_vector(layout: &Layout, responses: &[Response], out: &mut [f64]) {
 }
 
 fn scaled_norm(v: &[f64], scale: &[f64]) -> f64 {
-    v.iter().zip(scale).map(|(a, s)| (a * s).powi(2)).sum::<f64>().sqrt()
+    v.iter()
+        .zip(scale)
+        .map(|(a, s)| (a * s).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// What one Newton–Krylov update did.
@@ -744,7 +858,10 @@ fn jacobian_vector(
         .requests(layout.arms)
         .into_iter()
         .take(layout.arms)
-        .map(|r| Request { kind: RequestKind::Tangent, ..r })
+        .map(|r| Request {
+            kind: RequestKind::Tangent,
+            ..r
+        })
         .collect();
     let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
     *rounds += 1;
@@ -793,7 +910,11 @@ fn gmres(
             col[i] = t;
         }
         let r = (col[k] * col[k] + col[k + 1] * col[k + 1]).sqrt();
-        let (c, s) = if r == 0.0 { (1.0, 0.0) } else { (col[k] / r, col[k + 1] / r) };
+        let (c, s) = if r == 0.0 {
+            (1.0, 0.0)
+        } else {
+            (col[k] / r, col[k + 1] / r)
+        };
         cs.push(c);
         sn.push(s);
         col[k] = r;
@@ -854,7 +975,12 @@ fn newton_krylov_step(
     let mut matvec = |vs: &[f64]| -> Result<Vec<f64>> {
         let v: Vec<f64> = vs.iter().zip(scale).map(|(x, s)| x / s).collect();
         let jv = jacobian_vector(problem, layout, builder, transport, &v, rounds)?;
-        Ok(jv.iter().zip(&v).zip(scale).map(|((a, b), s)| (a - b) * s).collect())
+        Ok(jv
+            .iter()
+            .zip(&v)
+            .zip(scale)
+            .map(|((a, b), s)| (a - b) * s)
+            .collect())
     };
     let (ds, iterations) = gmres(&mut matvec, &b, forcing, krylov)?;
     let mut d: Vec<f64> = ds.iter().zip(scale).map(|(x, s)| x / s).collect();
@@ -875,7 +1001,14 @@ fn newton_krylov_step(
         response_vector(layout, &responses, &mut f_trial);
         let e_trial: Vec<f64> = f_trial.iter().zip(&trial).map(|(a, b)| a - b).collect();
         let n_trial = scaled_norm(&e_trial, scale);
-        tracing::debug!(t, e_norm, n_trial, iterations, forcing, "newton-krylov line search");
+        tracing::debug!(
+            t,
+            e_norm,
+            n_trial,
+            iterations,
+            forcing,
+            "newton-krylov line search"
+        );
         if n_trial.is_finite() && (n_trial <= (1.0 - 1e-4 * t) * e_norm || e_norm <= 1e-300) {
             // The trust radius on the relative step grows after full, capped steps that
             // paid off and shrinks after backtracking.
@@ -884,7 +1017,11 @@ fn newton_krylov_step(
             } else if t < 1.0 {
                 *radius = (*radius * 0.5).max(MIN_RADIUS);
             }
-            return Ok(NewtonKrylovStep { w: trial, responses: Some(responses), rounds: *rounds - start_rounds });
+            return Ok(NewtonKrylovStep {
+                w: trial,
+                responses: Some(responses),
+                rounds: *rounds - start_rounds,
+            });
         }
         t *= 0.5;
     }
@@ -898,25 +1035,49 @@ fn newton_krylov_step(
     })
 }
 
-fn check_responses(responses: &[Response], requests: &[Request<'_>], round: u64, seq: usize) -> Result<()> {
+fn check_responses(
+    responses: &[Response],
+    requests: &[Request<'_>],
+    round: u64,
+    seq: usize,
+) -> Result<()> {
     if responses.len() != requests.len() {
         return Err(Error::Transport {
             subsystem: "all".into(),
-            reason: format!("expected {} responses, got {}", requests.len(), responses.len()),
+            reason: format!(
+                "expected {} responses, got {}",
+                requests.len(),
+                responses.len()
+            ),
         });
     }
     for (r, q) in responses.iter().zip(requests) {
         let who = q.subsystem.to_string();
         if r.positions.len() != seq || r.price.len() != seq {
-            return Err(Error::Transport { subsystem: who, reason: "response with wrong sequence lengths".into() });
+            return Err(Error::Transport {
+                subsystem: who,
+                reason: "response with wrong sequence lengths".into(),
+            });
         }
-        for (what, v) in [("positions", &r.positions), ("prices", &r.price), ("torques", &r.torques)] {
+        for (what, v) in [
+            ("positions", &r.positions),
+            ("prices", &r.price),
+            ("torques", &r.torques),
+        ] {
             if v.iter().any(|x| !x.is_finite()) {
-                return Err(Error::NonFinite { subsystem: who, round, what: what.into() });
+                return Err(Error::NonFinite {
+                    subsystem: who,
+                    round,
+                    what: what.into(),
+                });
             }
         }
         if r.report.status == SolveStatus::Diverged {
-            return Err(Error::NonFinite { subsystem: who, round, what: "local solve".into() });
+            return Err(Error::NonFinite {
+                subsystem: who,
+                round,
+                what: "local solve".into(),
+            });
         }
     }
     Ok(())

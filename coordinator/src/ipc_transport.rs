@@ -43,11 +43,17 @@ pub fn node_specs(problem: &Problem) -> Vec<NodeSpec> {
 }
 
 fn transport_error(subsystem: impl ToString, reason: impl Into<String>) -> Error {
-    Error::Transport { subsystem: subsystem.to_string(), reason: reason.into() }
+    Error::Transport {
+        subsystem: subsystem.to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn names(ids: &[SubsystemId]) -> String {
-    ids.iter().map(ToString::to_string).collect::<Vec<_>>().join(", ")
+    ids.iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// The subsystem a protocol error is about, when it says.
@@ -95,21 +101,28 @@ impl Iceoryx2Transport {
     }
 
     /// Waits until every node registered (see [`CoordinatorLink::wait_registrations`]).
-    pub fn wait_registrations(&self, timeout: Duration) -> std::result::Result<Vec<Register>, ProtocolError> {
+    pub fn wait_registrations(
+        &self,
+        timeout: Duration,
+    ) -> std::result::Result<Vec<Register>, ProtocolError> {
         self.link.wait_registrations(Instant::now() + timeout)
     }
 
     fn convert(&self, round: u64, r: &ReceivedResponse) -> Result<Response> {
         let id = r.subsystem();
         let h = r.header();
-        let status = WireStatus::from_code(h.status).map_err(|e| transport_error(id, format!("round {round}: {e}")))?;
+        let status = WireStatus::from_code(h.status)
+            .map_err(|e| transport_error(id, format!("round {round}: {e}")))?;
         let status = match status {
             WireStatus::Converged => SolveStatus::Converged,
             WireStatus::MaxIterations => SolveStatus::MaxIterations,
             WireStatus::MaxTime => SolveStatus::MaxTime,
             WireStatus::Stalled => SolveStatus::Stalled,
             WireStatus::Failed => {
-                return Err(transport_error(id, format!("its local solve failed in round {round} (see its log)")))
+                return Err(transport_error(
+                    id,
+                    format!("its local solve failed in round {round} (see its log)"),
+                ))
             }
         };
         let seq = 2 * self.samples;
@@ -152,37 +165,64 @@ impl Transport for Iceoryx2Transport {
                 return Err(transport_error(id, format!("round {round}: {:?} requests are not carried over iceoryx2 yet (use --transport in-process for this method)", r.kind)));
             }
             if r.first.len() != seq || r.second.len() != seq {
-                return Err(transport_error(id, format!("round {round}: prediction sequences of {} and {} numbers, expected {seq}", r.first.len(), r.second.len())));
+                return Err(transport_error(
+                    id,
+                    format!(
+                        "round {round}: prediction sequences of {} and {} numbers, expected {seq}",
+                        r.first.len(),
+                        r.second.len()
+                    ),
+                ));
             }
             self.buffer.clear();
             self.buffer.extend_from_slice(r.first);
             self.buffer.extend_from_slice(r.second);
             self.link
                 .send_prediction(*id, round, &self.buffer)
-                .map_err(|e| transport_error(id, format!("sending the predictions of round {round}: {e}")))?;
+                .map_err(|e| {
+                    transport_error(id, format!("sending the predictions of round {round}: {e}"))
+                })?;
         }
         self.last_round = round;
         let started = Instant::now();
         let outcome = self
             .link
             .wait_responses(round, started + self.round_timeout)
-            .map_err(|e| transport_error(culprit(&e), format!("waiting for the responses of round {round}: {e}")))?;
+            .map_err(|e| {
+                transport_error(
+                    culprit(&e),
+                    format!("waiting for the responses of round {round}: {e}"),
+                )
+            })?;
         let received = match outcome {
             RoundOutcome::Complete(received) => received,
             RoundOutcome::TimedOut { missing, .. } => {
                 return Err(transport_error(
                     names(&missing),
-                    format!("no response to round {round} within {:.1} s", self.round_timeout.as_secs_f64()),
+                    format!(
+                        "no response to round {round} within {:.1} s",
+                        self.round_timeout.as_secs_f64()
+                    ),
                 ))
             }
             RoundOutcome::NodesDied { dead, .. } => {
-                return Err(transport_error(names(&dead), format!("node process died during round {round}")))
+                return Err(transport_error(
+                    names(&dead),
+                    format!("node process died during round {round}"),
+                ))
             }
             RoundOutcome::Interrupted => {
-                return Err(transport_error("all", format!("interrupted by a signal during round {round}")))
+                return Err(transport_error(
+                    "all",
+                    format!("interrupted by a signal during round {round}"),
+                ))
             }
         };
-        debug!(round, seconds = started.elapsed().as_secs_f64(), "round trip done");
+        debug!(
+            round,
+            seconds = started.elapsed().as_secs_f64(),
+            "round trip done"
+        );
         ids.iter()
             .map(|id| {
                 let r = received

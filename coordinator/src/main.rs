@@ -86,7 +86,10 @@ enum MethodArg {
 impl Args {
     fn options(&self) -> CoordinationOptions {
         let method = match self.method {
-            MethodArg::Anderson => Method::Anderson { depth: self.depth, omega: self.omega },
+            MethodArg::Anderson => Method::Anderson {
+                depth: self.depth,
+                omega: self.omega,
+            },
             MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
             MethodArg::Paper => Method::Paper { omega: self.omega },
         };
@@ -115,10 +118,15 @@ fn main() -> ExitCode {
 /// Logging to stderr; `RUST_LOG` wins, else this binary's and the protocol's `info` and
 /// everybody else's (iceoryx2's) `warn`.
 fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,coordinator=info,protocol=info"));
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| {
+        tracing_subscriber::EnvFilter::new("warn,coordinator=info,protocol=info")
+    });
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_ansi(ansi).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(ansi)
+        .with_writer(std::io::stderr)
+        .try_init();
 }
 
 /// A built-in name or a TOML file (the same rule as `launch`).
@@ -148,13 +156,16 @@ fn run(args: &Args) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options();
     options.validate()?;
-    let scenario_toml = scenario.to_toml().context("cannot write the scenario for the nodes")?;
+    let scenario_toml = scenario
+        .to_toml()
+        .context("cannot write the scenario for the nodes")?;
     let settings = NodeSettings::for_kind(options.method.local_kind()).encode();
     let run = &args.run;
 
     let specs = node_specs(&problem);
     let link_options = CoordinatorOptions {
-        control_max_bytes: (scenario_toml.len() + settings.len() + 4096).max(CoordinatorOptions::default().control_max_bytes),
+        control_max_bytes: (scenario_toml.len() + settings.len() + 4096)
+            .max(CoordinatorOptions::default().control_max_bytes),
         ..CoordinatorOptions::default()
     };
     let link = CoordinatorLink::create(run, &specs, &link_options)
@@ -163,7 +174,10 @@ fn run(args: &Args) -> Result<ExitCode> {
     let names: Vec<String> = specs.iter().map(|s| s.subsystem.to_string()).collect();
     info!(run = %run, scenario = %scenario.name, nodes = ?names, "waiting for the nodes to register");
     let registered = transport.wait_registrations(wait).with_context(|| {
-        format!("waiting up to {} s for the nodes of run {run} to register", wait.as_secs_f64())
+        format!(
+            "waiting up to {} s for the nodes of run {run} to register",
+            wait.as_secs_f64()
+        )
     })?;
     for spec in &specs {
         transport
@@ -182,17 +196,26 @@ fn run(args: &Args) -> Result<ExitCode> {
     drop(transport);
     let result = outcome.context("coordination over iceoryx2")?;
 
-    let central = solve_centralized(&problem, None, &default_options()).context("centralised solve")?;
-    let mut report = RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
-    report.processes.push(ProcessInfo { name: "coordinator".into(), pid: std::process::id() });
+    let central =
+        solve_centralized(&problem, None, &default_options()).context("centralised solve")?;
+    let mut report =
+        RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
+    report.processes.push(ProcessInfo {
+        name: "coordinator".into(),
+        pid: std::process::id(),
+    });
     report
         .processes
-        .extend(registered.iter().map(|r| ProcessInfo { name: r.subsystem.to_string(), pid: r.pid }));
+        .extend(registered.iter().map(|r| ProcessInfo {
+            name: r.subsystem.to_string(),
+            pid: r.pid,
+        }));
     report.wall_seconds = t0.elapsed().as_secs_f64();
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output folder {}", args.out.display()))?;
     let path = args.out.join("result.json");
-    std::fs::write(&path, report.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
+    std::fs::write(&path, report.to_json())
+        .with_context(|| format!("cannot write {}", path.display()))?;
     info!(
         status = %report.status,
         iterations = report.iterations,
@@ -202,7 +225,11 @@ fn run(args: &Args) -> Result<ExitCode> {
         "wrote result"
     );
     remove_leftovers(run);
-    Ok(if report.converged { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if report.converged {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 /// Removes the run's shared-memory leftovers once the nodes (told to shut down) are gone;

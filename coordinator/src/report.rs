@@ -20,7 +20,10 @@ pub struct CostSplit {
 
 impl From<CostParts<f64>> for CostSplit {
     fn from(c: CostParts<f64>) -> Self {
-        Self { arms: c.arms, object: c.object }
+        Self {
+            arms: c.arms,
+            object: c.object,
+        }
     }
 }
 
@@ -67,7 +70,10 @@ impl From<&CentralizedSolution> for CentralizedSummary {
 }
 
 fn status_name<T: Serialize>(s: &T) -> String {
-    serde_json::to_value(s).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default()
+    serde_json::to_value(s)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_owned))
+        .unwrap_or_default()
 }
 
 /// The content of `result.json`.
@@ -117,11 +123,19 @@ pub struct RunResult {
 
 fn per_arm(problem: &Problem, tau: &[f64]) -> Vec<Vec<[f64; 2]>> {
     let two_n = 2 * problem.intervals;
-    tau.chunks(two_n).map(|c| c.chunks_exact(2).map(|p| [p[0], p[1]]).collect()).collect()
+    tau.chunks(two_n)
+        .map(|c| c.chunks_exact(2).map(|p| [p[0], p[1]]).collect())
+        .collect()
 }
 
 impl RunResult {
-    fn base(problem: &Problem, method: &str, tau: &[f64], cost: CostParts<f64>, traj: &Trajectory) -> Self {
+    fn base(
+        problem: &Problem,
+        method: &str,
+        tau: &[f64],
+        cost: CostParts<f64>,
+        traj: &Trajectory,
+    ) -> Self {
         Self {
             scenario: problem.scenario.name.clone(),
             method: method.into(),
@@ -154,9 +168,16 @@ impl RunResult {
         r.reason = match s.conditioning {
             Some(c) => format!(
                 "Newton {}: step {:.1e}, gradient {:.1e}; Hessian eigenvalues {:.3e} .. {:.3e}",
-                r.status, s.report.last_step, s.report.gradient_norm, c.min_eigenvalue, c.max_eigenvalue
+                r.status,
+                s.report.last_step,
+                s.report.gradient_norm,
+                c.min_eigenvalue,
+                c.max_eigenvalue
             ),
-            None => format!("Newton {}: step {:.1e}, gradient {:.1e}", r.status, s.report.last_step, s.report.gradient_norm),
+            None => format!(
+                "Newton {}: step {:.1e}, gradient {:.1e}",
+                r.status, s.report.last_step, s.report.gradient_norm
+            ),
         };
         r.iterations = s.report.iterations;
         r.centralized = Some(s.into());
@@ -183,8 +204,11 @@ impl RunResult {
         self.centralized_cost = Some(s.cost.total());
         self.relative_gap = Some((self.cost - s.cost.total()) / s.cost.total().abs().max(1e-300));
         let mine: Vec<f64> = self.torques.iter().flatten().flatten().copied().collect();
-        self.max_torque_difference =
-            Some(mine.iter().zip(&s.torques).fold(0.0f64, |m, (a, b)| m.max((a - b).abs())));
+        self.max_torque_difference = Some(
+            mine.iter()
+                .zip(&s.torques)
+                .fold(0.0f64, |m, (a, b)| m.max((a - b).abs())),
+        );
         self.centralized = Some(s.into());
         self
     }

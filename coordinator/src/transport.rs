@@ -56,10 +56,22 @@ impl InProcess {
     pub fn new(problem: &Problem, kind: LocalKind, options: SolverOptions) -> Result<Self> {
         let mut locals = Vec::new();
         for a in 0..problem.arm_count() {
-            locals.push(LocalProblem::new(problem, Subsystem::Arm(a), kind, options)?);
+            locals.push(LocalProblem::new(
+                problem,
+                Subsystem::Arm(a),
+                kind,
+                options,
+            )?);
         }
-        locals.push(LocalProblem::new(problem, Subsystem::Object, kind, options)?);
-        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        locals.push(LocalProblem::new(
+            problem,
+            Subsystem::Object,
+            kind,
+            options,
+        )?);
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1);
         Ok(Self { locals, threads })
     }
 
@@ -102,10 +114,14 @@ impl Transport for InProcess {
         }
         let mut out: Vec<Option<Result<Response>>> = (0..requests.len()).map(|_| None).collect();
         let threads = self.threads.min(requests.len()).max(1);
-        let order: Vec<usize> = requests.iter().map(|r| self.index(r.subsystem).unwrap_or(0)).collect();
+        let order: Vec<usize> = requests
+            .iter()
+            .map(|r| self.index(r.subsystem).unwrap_or(0))
+            .collect();
         // Hand each worker a disjoint set of local problems.
         let mut slots: Vec<Option<&mut LocalProblem>> = self.locals.iter_mut().map(Some).collect();
-        let mut buckets: Vec<Vec<(usize, &mut LocalProblem, &Request<'_>)>> = (0..threads).map(|_| Vec::new()).collect();
+        let mut buckets: Vec<Vec<(usize, &mut LocalProblem, &Request<'_>)>> =
+            (0..threads).map(|_| Vec::new()).collect();
         for (n, (k, r)) in jobs.into_iter().enumerate() {
             let Some(local) = slots[order[k]].take() else {
                 return Err(Error::Transport {
@@ -124,9 +140,18 @@ impl Transport for InProcess {
             std::thread::scope(|scope| {
                 let handles: Vec<_> = buckets
                     .into_iter()
-                    .map(|b| scope.spawn(move || b.into_iter().map(|(k, l, r)| (k, respond(l, r))).collect::<Vec<_>>()))
+                    .map(|b| {
+                        scope.spawn(move || {
+                            b.into_iter()
+                                .map(|(k, l, r)| (k, respond(l, r)))
+                                .collect::<Vec<_>>()
+                        })
+                    })
                     .collect();
-                handles.into_iter().map(|h| h.join().unwrap_or_default()).collect()
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_default())
+                    .collect()
             })
         };
         for (k, r) in results.into_iter().flatten() {
@@ -136,7 +161,10 @@ impl Transport for InProcess {
             .zip(requests)
             .map(|(r, q)| {
                 r.unwrap_or_else(|| {
-                    Err(Error::Transport { subsystem: q.subsystem.to_string(), reason: "worker thread failed".into() })
+                    Err(Error::Transport {
+                        subsystem: q.subsystem.to_string(),
+                        reason: "worker thread failed".into(),
+                    })
                 })
             })
             .collect()
@@ -146,7 +174,10 @@ impl Transport for InProcess {
 /// Serves one request with a subsystem's local problem: the round logic every transport
 /// shares.
 pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
-    let err = |e| Error::Local { subsystem: r.subsystem.to_string(), source: e };
+    let err = |e| Error::Local {
+        subsystem: r.subsystem.to_string(),
+        source: e,
+    };
     match r.kind {
         RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
         RequestKind::Tangent => {

@@ -13,7 +13,12 @@ use subsystem_node::sweep::Cluster;
 fn strict_local_minimum(name: &str) {
     let p = Problem::new(&builtin(name).unwrap());
     let sol = solve_centralized(&p, None, &default_options()).unwrap();
-    assert_eq!(sol.report.status, SolveStatus::Converged, "{name}: {:?}", sol.report);
+    assert_eq!(
+        sol.report.status,
+        SolveStatus::Converged,
+        "{name}: {:?}",
+        sol.report
+    );
     // Independently: the Newton step at the solution is ~0 and the Hessian is PD.
     let mut ocp = Ocp::new(&p, Cluster::coupled(&p));
     ocp.gradient(&sol.torques);
@@ -21,11 +26,26 @@ fn strict_local_minimum(name: &str) {
     let mut h = DMatrix::zeros(0, 0);
     ocp.hessian(&p, &sol.torques, &mut h);
     let eig = h.clone().symmetric_eigenvalues();
-    assert!(eig.min() > 0.0, "{name}: Hessian not positive definite, eigenvalues {} .. {}", eig.min(), eig.max());
+    assert!(
+        eig.min() > 0.0,
+        "{name}: Hessian not positive definite, eigenvalues {} .. {}",
+        eig.min(),
+        eig.max()
+    );
     let d = h.cholesky().unwrap().solve(&g);
     let scale = sol.torques.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    assert!(d.amax() / scale <= 1e-9, "{name}: Newton step {} at the solution", d.amax());
-    eprintln!("{name}: J = {}, eigenvalues {:.3e} .. {:.3e}, Newton step {:.1e}", sol.cost.total(), eig.min(), eig.max(), d.amax());
+    assert!(
+        d.amax() / scale <= 1e-9,
+        "{name}: Newton step {} at the solution",
+        d.amax()
+    );
+    eprintln!(
+        "{name}: J = {}, eigenvalues {:.3e} .. {:.3e}, Newton step {:.1e}",
+        sol.cost.total(),
+        eig.min(),
+        eig.max(),
+        d.amax()
+    );
 }
 
 #[test]
@@ -43,11 +63,24 @@ fn newton_and_the_papers_gradient_method_agree_on_dual_arm() {
     let p = Problem::new(&builtin("dual-arm").unwrap());
     let newton = solve_centralized(&p, None, &default_options()).unwrap();
     let lmax = newton.conditioning.unwrap().max_eigenvalue;
-    let gradient = solve_centralized(&p, None, &gradient_options(1.0 / lmax, 1e-18, 200_000)).unwrap();
-    assert_eq!(gradient.report.status, SolveStatus::Converged, "{:?}", gradient.report);
-    let dtau = newton.torques.iter().zip(&gradient.torques).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    let gradient =
+        solve_centralized(&p, None, &gradient_options(1.0 / lmax, 1e-18, 200_000)).unwrap();
+    assert_eq!(
+        gradient.report.status,
+        SolveStatus::Converged,
+        "{:?}",
+        gradient.report
+    );
+    let dtau = newton
+        .torques
+        .iter()
+        .zip(&gradient.torques)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     let gap = (gradient.cost.total() - newton.cost.total()).abs() / newton.cost.total();
-    eprintln!("gradient method: {} iterations, dtau {dtau:e}, gap {gap:e}", gradient.report.iterations);
+    eprintln!(
+        "gradient method: {} iterations, dtau {dtau:e}, gap {gap:e}",
+        gradient.report.iterations
+    );
     assert!(dtau <= 1e-6, "torques differ by {dtau}");
     assert!(gap <= 1e-12, "J differs by {gap}");
 }
@@ -70,7 +103,15 @@ impl SpringMass {
         let (s, c) = (omega * dt).sin_cos();
         let a = Matrix2::new(c, s / omega, -omega * s, c);
         let b = Vector2::new((1.0 - c) / (omega * omega), s / omega);
-        Self { a, b, q: Matrix2::new(3.0, 0.0, 0.0, 0.5), rho: 0.1, x0: Vector2::new(1.0, -0.5), g: Vec::new(), evaluations: 0 }
+        Self {
+            a,
+            b,
+            q: Matrix2::new(3.0, 0.0, 0.0, 0.5),
+            rho: 0.1,
+            x0: Vector2::new(1.0, -0.5),
+            g: Vec::new(),
+            evaluations: 0,
+        }
     }
     fn states(&self, u: &[f64]) -> Vec<Vector2<f64>> {
         let mut x = vec![self.x0];
@@ -157,7 +198,17 @@ fn linear_quadratic_spring_mass_matches_riccati() {
     let mut u = vec![0.0; n];
     let report = solve_objective(&mut lq, &mut u, &SolverOptions::default());
     assert_eq!(report.status, SolveStatus::Converged, "{report:?}");
-    let err = u.iter().zip(&exact).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
-    assert!(err <= 1e-12, "LQ optimum differs from the Riccati solution by {err}");
-    assert!(report.iterations <= 2, "a quadratic needs one Newton step, took {}", report.iterations);
+    let err = u
+        .iter()
+        .zip(&exact)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(
+        err <= 1e-12,
+        "LQ optimum differs from the Riccati solution by {err}"
+    );
+    assert!(
+        report.iterations <= 2,
+        "a quadratic needs one Newton step, took {}",
+        report.iterations
+    );
 }

@@ -4,7 +4,9 @@
 //! baseline says so.
 
 use coordinator::centralized::{default_options, solve_centralized, CentralizedSolution};
-use coordinator::coordination::{coordinate, coordinate_from, CoordinationOptions, CoordinationStatus, Method};
+use coordinator::coordination::{
+    coordinate, coordinate_from, CoordinationOptions, CoordinationStatus, Method,
+};
 use coordinator::report::RunResult;
 use coordinator::transport::InProcess;
 use subsystem_node::local::{default_options as local_options, LocalKind, LocalProblem, Subsystem};
@@ -22,31 +24,71 @@ fn setup(name: &str) -> (Problem, CentralizedSolution) {
 }
 
 fn max_diff(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+    a.iter()
+        .zip(b)
+        .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
 }
 
-fn default_agrees_with_centralized(name: &str) {
+fn agrees_with_centralized(name: &str, method: Method) {
     let (p, central) = setup(name);
-    let options = CoordinationOptions::default();
+    let options = CoordinationOptions {
+        method,
+        ..CoordinationOptions::default()
+    };
     let kind = options.method.local_kind();
     let mut t = InProcess::new(&p, kind, local_options(kind)).unwrap();
     let r = coordinate(&p, &mut t, &options).unwrap();
-    assert_eq!(r.status, CoordinationStatus::Converged, "{name}: {}", r.reason);
+    assert_eq!(
+        r.status,
+        CoordinationStatus::Converged,
+        "{name}: {}",
+        r.reason
+    );
     let gap = (r.cost.total() - central.cost.total()).abs() / central.cost.total();
     let dtau = max_diff(&r.torques, &central.torques);
-    eprintln!("{name}: {} iterations, gap {gap:e}, dtau {dtau:e}", r.iterations);
+    eprintln!(
+        "{name}: {} iterations, gap {gap:e}, dtau {dtau:e}",
+        r.iterations
+    );
     assert!(gap <= 1e-8, "{name}: relative J gap {gap:e}");
     assert!(dtau <= 1e-6, "{name}: torques differ by {dtau:e}");
 }
 
 #[test]
+fn default_agrees_with_centralized_on_dual_arm() {
+    agrees_with_centralized("dual-arm", Method::default());
+}
+
+#[test]
+fn default_agrees_with_centralized_on_ring_4() {
+    agrees_with_centralized("ring-4", Method::default());
+}
+
+#[test]
 fn anderson_agrees_with_centralized_on_dual_arm() {
-    default_agrees_with_centralized("dual-arm");
+    agrees_with_centralized(
+        "dual-arm",
+        Method::Anderson {
+            depth: 10,
+            omega: None,
+        },
+    );
 }
 
 #[test]
 fn anderson_agrees_with_centralized_on_ring_4() {
-    default_agrees_with_centralized("ring-4");
+    agrees_with_centralized(
+        "ring-4",
+        Method::Anderson {
+            depth: 10,
+            omega: None,
+        },
+    );
+}
+
+#[test]
+fn default_agrees_with_centralized_on_ring_8() {
+    agrees_with_centralized("ring-8", Method::default());
 }
 
 /// At the centralised optimum, with the coupled model's interactions and prices as
@@ -55,13 +97,33 @@ fn anderson_agrees_with_centralized_on_ring_4() {
 fn optimum_is_a_fixed_point_for_every_local_kind() {
     let (p, central) = setup("ring-4");
     // Object-aware, through the coordination loop.
-    let options = CoordinationOptions { max_iterations: 1, ..CoordinationOptions::default() };
-    let mut t = InProcess::new(&p, LocalKind::ObjectAware, local_options(LocalKind::ObjectAware)).unwrap();
+    let options = CoordinationOptions {
+        method: Method::Anderson {
+            depth: 10,
+            omega: None,
+        },
+        max_iterations: 1,
+        ..CoordinationOptions::default()
+    };
+    let mut t = InProcess::new(
+        &p,
+        LocalKind::ObjectAware,
+        local_options(LocalKind::ObjectAware),
+    )
+    .unwrap();
     t.set_torques(&central.torques).unwrap();
     let r = coordinate_from(&p, &mut t, &options, &central.torques).unwrap();
     let first = &r.history[0];
-    assert!(first.nsse_z <= 1e-24, "object-aware NSSE_z {:e}", first.nsse_z);
-    assert!(first.nsse_beta.unwrap() <= 1e-20, "object-aware NSSE_beta {:e}", first.nsse_beta.unwrap());
+    assert!(
+        first.nsse_z <= 1e-24,
+        "object-aware NSSE_z {:e}",
+        first.nsse_z
+    );
+    assert!(
+        first.nsse_beta.unwrap() <= 1e-20,
+        "object-aware NSSE_beta {:e}",
+        first.nsse_beta.unwrap()
+    );
     assert!(max_diff(&r.torques, &central.torques) <= 1e-10);
     // Price-only, local problems by hand.
     let mut coupled = Ocp::new(&p, Cluster::coupled(&p));
@@ -69,51 +131,106 @@ fn optimum_is_a_fixed_point_for_every_local_kind() {
     let sw = coupled.sweep();
     let two_n = 2 * p.intervals;
     for a in 0..p.arm_count() {
-        let mut local = LocalProblem::new(&p, Subsystem::Arm(a), LocalKind::PriceOnly, local_options(LocalKind::PriceOnly)).unwrap();
-        local.set_torques(&central.torques[a * two_n..(a + 1) * two_n]).unwrap();
+        let mut local = LocalProblem::new(
+            &p,
+            Subsystem::Arm(a),
+            LocalKind::PriceOnly,
+            local_options(LocalKind::PriceOnly),
+        )
+        .unwrap();
+        local
+            .set_torques(&central.torques[a * two_n..(a + 1) * two_n])
+            .unwrap();
         let k = p.arms[a].stiffness;
         let beta_o: Vec<f64> = sw
             .anchor_sensitivity()
             .chunks_exact(2)
-            .flat_map(|s| [-(k[0][0] * s[0] + k[0][1] * s[1]), -(k[1][0] * s[0] + k[1][1] * s[1])])
+            .flat_map(|s| {
+                [
+                    -(k[0][0] * s[0] + k[0][1] * s[1]),
+                    -(k[1][0] * s[0] + k[1][1] * s[1]),
+                ]
+            })
             .collect();
         let resp = local.respond(sw.object_positions(), &beta_o).unwrap();
-        assert!(max_diff(&resp.torques, &central.torques[a * two_n..(a + 1) * two_n]) <= 1e-9, "price-only arm {a} moved");
-        assert!(max_diff(&resp.positions, sw.arm_positions(a)) <= 1e-12, "price-only arm {a} positions");
+        assert!(
+            max_diff(&resp.torques, &central.torques[a * two_n..(a + 1) * two_n]) <= 1e-9,
+            "price-only arm {a} moved"
+        );
+        assert!(
+            max_diff(&resp.positions, sw.arm_positions(a)) <= 1e-12,
+            "price-only arm {a} positions"
+        );
         let beta: Vec<f64> = sw.input_sensitivity(a).iter().map(|v| -v).collect();
-        assert!(max_diff(&resp.price, &beta) <= 1e-9 * beta.iter().fold(1.0f64, |m, v| m.max(v.abs())), "price-only arm {a} price");
+        assert!(
+            max_diff(&resp.price, &beta) <= 1e-9 * beta.iter().fold(1.0f64, |m, v| m.max(v.abs())),
+            "price-only arm {a} price"
+        );
     }
 }
 
 #[test]
 fn paper_scheme_is_consistent_but_not_optimal() {
     let p_paper = Problem::new(&builtin("dual-arm-paper").unwrap());
-    let options = CoordinationOptions { method: Method::Paper { omega: None }, ..CoordinationOptions::default() };
-    let mut t = InProcess::new(&p_paper, LocalKind::PriceOnly, local_options(LocalKind::PriceOnly)).unwrap();
+    let options = CoordinationOptions {
+        method: Method::Paper { omega: None },
+        ..CoordinationOptions::default()
+    };
+    let mut t = InProcess::new(
+        &p_paper,
+        LocalKind::PriceOnly,
+        local_options(LocalKind::PriceOnly),
+    )
+    .unwrap();
     let r = coordinate(&p_paper, &mut t, &options).unwrap();
     assert_eq!(r.status, CoordinationStatus::Converged, "{}", r.reason);
     assert!(r.history.iter().all(|h| h.nsse_beta.is_none()));
     let reference = solve_centralized(&p_paper, None, &default_options()).unwrap();
     let gap = (r.cost.total() - reference.cost.total()) / reference.cost.total();
-    eprintln!("paper: consistent after {} iterations, J {} vs centralised {} (gap {gap:.2})", r.iterations, r.cost.total(), reference.cost.total());
-    assert!(gap > 1.0, "the paper's consistent point should be far from the optimum, gap {gap}");
+    eprintln!(
+        "paper: consistent after {} iterations, J {} vs centralised {} (gap {gap:.2})",
+        r.iterations,
+        r.cost.total(),
+        reference.cost.total()
+    );
+    assert!(
+        gap > 1.0,
+        "the paper's consistent point should be far from the optimum, gap {gap}"
+    );
 }
 
 #[test]
 fn diverging_baseline_is_reported_as_diverged_without_nan() {
     let p = Problem::new(&builtin("ring-4").unwrap());
-    let options = CoordinationOptions { method: Method::Relaxation { omega: Some(1.0) }, ..CoordinationOptions::default() };
-    let mut t = InProcess::new(&p, LocalKind::ObjectAware, local_options(LocalKind::ObjectAware)).unwrap();
+    let options = CoordinationOptions {
+        method: Method::Relaxation { omega: Some(1.0) },
+        ..CoordinationOptions::default()
+    };
+    let mut t = InProcess::new(
+        &p,
+        LocalKind::ObjectAware,
+        local_options(LocalKind::ObjectAware),
+    )
+    .unwrap();
     let r = coordinate(&p, &mut t, &options).unwrap();
     assert!(
-        matches!(r.status, CoordinationStatus::Diverged | CoordinationStatus::Stalled),
+        matches!(
+            r.status,
+            CoordinationStatus::Diverged | CoordinationStatus::Stalled
+        ),
         "omega = 1 should not converge on ring-4: {:?} {}",
         r.status,
         r.reason
     );
     let json = RunResult::from_coordination(&p, &r).to_json();
-    assert!(!json.contains("NaN") && !json.contains("inf"), "JSON holds non-finite numbers");
+    assert!(
+        !json.contains("NaN") && !json.contains("inf"),
+        "JSON holds non-finite numbers"
+    );
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["converged"], false);
-    eprintln!("relaxation omega=1 on ring-4: {:?} after {} iterations: {}", r.status, r.iterations, r.reason);
+    eprintln!(
+        "relaxation omega=1 on ring-4: {:?} after {} iterations: {}",
+        r.status, r.iterations, r.reason
+    );
 }

@@ -17,7 +17,12 @@ use crate::common::{load_scenario, write_output};
 /// armada: hierarchical optimal control of multiple-arm robots (Sadati and Babazadeh,
 /// IFAC 2005), with prices, verified against the centralised optimum.
 #[derive(Debug, Parser)]
-#[command(name = "launch", version, about, args_conflicts_with_subcommands = true)]
+#[command(
+    name = "launch",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
 pub struct Cli {
     /// Print nothing but errors.
     #[arg(long, global = true)]
@@ -36,6 +41,8 @@ pub enum Command {
     Run(RunArgs),
     /// Solves the whole problem in one process (the reference).
     Centralized(CentralizedArgs),
+    /// Runs the centralised solve and every method on scenarios, side by side.
+    Compare(crate::compare::CompareArgs),
     /// Prints a built-in scenario as TOML (every number explicit).
     Scenario {
         /// Built-in name: dual-arm, dual-arm-paper, ring-N.
@@ -46,8 +53,11 @@ pub enum Command {
 /// Coordination methods (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum MethodArg {
-    /// Anderson acceleration of the damped map, object-aware local problems (default).
+    /// Anderson acceleration of the damped map, object-aware local problems.
     Anderson,
+    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
+    /// steps where Newton does not halve the error (default).
+    NewtonKrylov,
     /// Damped fixed-point iteration, object-aware local problems.
     Relaxation,
     /// The paper's scheme: prices fixed at zero (consistent, not optimal).
@@ -70,11 +80,14 @@ pub struct RunArgs {
     #[arg(default_value = "dual-arm")]
     pub scenario: String,
     /// Coordination method.
-    #[arg(long, value_enum, default_value_t = MethodArg::Anderson)]
+    #[arg(long, value_enum, default_value_t = MethodArg::NewtonKrylov)]
     pub method: MethodArg,
     /// Anderson history depth.
     #[arg(long, default_value_t = 10)]
     pub depth: usize,
+    /// Largest Krylov subspace per Newton–Krylov iteration.
+    #[arg(long, default_value_t = 40)]
+    pub krylov: usize,
     /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
     #[arg(long)]
     pub omega: Option<f64>,
@@ -116,7 +129,13 @@ impl RunArgs {
     /// The coordination options these arguments select.
     pub fn options(&self) -> CoordinationOptions {
         let method = match self.method {
-            MethodArg::Anderson => Method::Anderson { depth: self.depth, omega: self.omega },
+            MethodArg::Anderson => Method::Anderson {
+                depth: self.depth,
+                omega: self.omega,
+            },
+            MethodArg::NewtonKrylov => Method::NewtonKrylov {
+                krylov: self.krylov,
+            },
             MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
             MethodArg::Paper => Method::Paper { omega: self.omega },
         };
@@ -141,6 +160,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Some(Command::Run(args)) => run_hierarchical(args, quiet),
+        Some(Command::Compare(args)) => crate::compare::run(args, quiet),
         None => run_hierarchical(cli.run, quiet),
     }
 }
@@ -160,26 +180,53 @@ fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
     let path = write_output(&args.out, "result.json", &result.to_json())?;
     if !quiet {
         println!("scenario        {}", result.scenario);
-        println!("method          centralized ({})", if args.gradient_step.is_some() { "paper's gradient method" } else { "trust-region Newton, exact Hessian" });
-        println!("status          {} after {} iterations", result.status, result.iterations);
-        println!("J               {:.12}  (arms {:.6}, object {:.6})", result.cost, result.cost_split.arms, result.cost_split.object);
+        println!(
+            "method          centralized ({})",
+            if args.gradient_step.is_some() {
+                "paper's gradient method"
+            } else {
+                "trust-region Newton, exact Hessian"
+            }
+        );
+        println!(
+            "status          {} after {} iterations",
+            result.status, result.iterations
+        );
+        println!(
+            "J               {:.12}  (arms {:.6}, object {:.6})",
+            result.cost, result.cost_split.arms, result.cost_split.object
+        );
         println!("gradient norm   {:.3e}", solution.report.gradient_norm);
-        println!("Newton step     {:.3e} (relative)", solution.report.last_step);
+        println!(
+            "Newton step     {:.3e} (relative)",
+            solution.report.last_step
+        );
         if let Some(c) = solution.conditioning {
             println!(
                 "Hessian         eigenvalues {:.3e} .. {:.3e} (condition {:.2e}{})",
                 c.min_eigenvalue,
                 c.max_eigenvalue,
                 c.condition_number(),
-                if c.positive_definite() { ", strict local minimum" } else { ", NOT positive definite" }
+                if c.positive_definite() {
+                    ", strict local minimum"
+                } else {
+                    ", NOT positive definite"
+                }
             );
         }
         let r = &solution.trajectory.object_positions;
-        println!("load moved      {:.4} m (start to end)", ((r[r.len() - 1][0] - r[0][0]).powi(2) + (r[r.len() - 1][1] - r[0][1]).powi(2)).sqrt());
+        println!(
+            "load moved      {:.4} m (start to end)",
+            ((r[r.len() - 1][0] - r[0][0]).powi(2) + (r[r.len() - 1][1] - r[0][1]).powi(2)).sqrt()
+        );
         println!("wall time       {:.3} s", result.wall_seconds);
         println!("wrote           {}", path.display());
     }
-    Ok(if result.converged { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if result.converged {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 fn run_hierarchical(args: RunArgs, quiet: bool) -> Result<ExitCode> {
@@ -198,10 +245,15 @@ fn run_in_process(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let mut transport = InProcess::new(&problem, kind, local_options(kind))?;
     let result = coordinate(&problem, &mut transport, &options)?;
     let central = solve_centralized(&problem, None, &default_options())?;
-    let report = RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
+    let report =
+        RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
     let path = write_output(&args.out, "result.json", &report.to_json())?;
     if !quiet {
         crate::summary::print(&report, &path);
     }
-    Ok(if report.converged { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if report.converged {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }

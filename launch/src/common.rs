@@ -10,7 +10,10 @@ pub fn init_tracing(quiet: bool) {
     let default = if quiet { "error" } else { "warn" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }
 
 /// A scenario argument: a built-in name (`dual-arm`, `dual-arm-paper`, `ring-N`) or the
@@ -19,7 +22,8 @@ pub fn load_scenario(arg: &str) -> Result<Scenario> {
     let path = Path::new(arg);
     let looks_like_file = arg.ends_with(".toml") || arg.contains('/') || path.is_file();
     if looks_like_file {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read scenario file {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read scenario file {}", path.display()))?;
         parse_scenario(&text).with_context(|| format!("scenario file {}", path.display()))
     } else {
         builtin(arg).map_err(anyhow::Error::from)
@@ -28,7 +32,8 @@ pub fn load_scenario(arg: &str) -> Result<Scenario> {
 
 /// Creates `dir` and writes `name` in it.
 pub fn write_output(dir: &Path, name: &str, contents: &str) -> Result<PathBuf> {
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create output folder {}", dir.display()))?;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create output folder {}", dir.display()))?;
     let path = dir.join(name);
     std::fs::write(&path, contents).with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path)

@@ -5,6 +5,7 @@
 
 mod cli;
 mod common;
+mod compare;
 mod processes;
 mod summary;
 

@@ -57,7 +57,9 @@ struct Proc {
 /// The folder of the workspace binaries: beside this executable.
 fn binary(name: &str) -> Result<PathBuf> {
     let exe = std::env::current_exe().context("cannot find the launch executable")?;
-    let dir = exe.parent().context("the launch executable has no folder")?;
+    let dir = exe
+        .parent()
+        .context("the launch executable has no folder")?;
     let path = dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
     if !path.is_file() {
         bail!(
@@ -68,7 +70,12 @@ fn binary(name: &str) -> Result<PathBuf> {
     Ok(path)
 }
 
-fn pipe_reader(name: String, index: usize, pipe: impl Read + Send + 'static, tx: Sender<Event>) -> JoinHandle<()> {
+fn pipe_reader(
+    name: String,
+    index: usize,
+    pipe: impl Read + Send + 'static,
+    tx: Sender<Event>,
+) -> JoinHandle<()> {
     std::thread::spawn(move || {
         let mut reader = BufReader::new(pipe);
         let mut line = Vec::new();
@@ -87,8 +94,13 @@ fn pipe_reader(name: String, index: usize, pipe: impl Read + Send + 'static, tx:
 }
 
 fn spawn(name: &str, mut command: Command, index: usize, tx: &Sender<Event>) -> Result<Proc> {
-    command.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
-    let mut child = command.spawn().with_context(|| format!("cannot start {name}"))?;
+    command
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = command
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))?;
     let mut readers = Vec::new();
     if let Some(out) = child.stdout.take() {
         readers.push(pipe_reader(name.to_owned(), index, out, tx.clone()));
@@ -97,7 +109,13 @@ fn spawn(name: &str, mut command: Command, index: usize, tx: &Sender<Event>) -> 
         readers.push(pipe_reader(name.to_owned(), index, err, tx.clone()));
     }
     debug!(process = name, pid = child.id(), "spawned");
-    Ok(Proc { name: name.to_owned(), child, status: None, readers, termed: false })
+    Ok(Proc {
+        name: name.to_owned(),
+        child,
+        status: None,
+        readers,
+        termed: false,
+    })
 }
 
 fn describe(status: ExitStatus) -> String {
@@ -126,13 +144,17 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let coordinator_bin = binary("coordinator")?;
     let node_bin = binary("subsystem-node")?;
     let run = RunId::fresh();
-    let mut names: Vec<String> = (1..=problem.arm_count()).map(|i| format!("arm-{i}")).collect();
+    let mut names: Vec<String> = (1..=problem.arm_count())
+        .map(|i| format!("arm-{i}"))
+        .collect();
     names.push("object".into());
 
     // Children log at launch's level unless RUST_LOG says otherwise.
-    let rust_log = std::env::var("RUST_LOG").unwrap_or_else(|_| if quiet { "error" } else { "warn" }.into());
+    let rust_log =
+        std::env::var("RUST_LOG").unwrap_or_else(|_| if quiet { "error" } else { "warn" }.into());
     let (tx, rx) = mpsc::channel();
-    let mut signals = Signals::new([SIGINT, SIGTERM]).context("cannot install the SIGINT/SIGTERM handler")?;
+    let mut signals =
+        Signals::new([SIGINT, SIGTERM]).context("cannot install the SIGINT/SIGTERM handler")?;
     let signal_handle = signals.handle();
     let signal_thread = {
         let tx = tx.clone();
@@ -165,7 +187,9 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         procs.push(spawn("coordinator", c, 0, &tx)?);
         for name in &names {
             let mut c = Command::new(&node_bin);
-            c.env("ARMADA_RUN", run.as_str()).env("ARMADA_SUBSYSTEM", name).env("RUST_LOG", &rust_log);
+            c.env("ARMADA_RUN", run.as_str())
+                .env("ARMADA_SUBSYSTEM", name)
+                .env("RUST_LOG", &rust_log);
             let index = procs.len();
             procs.push(spawn(name, c, index, &tx)?);
         }
@@ -193,7 +217,13 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         .iter()
         .skip(1)
         .find(|p| p.status.is_some_and(|s| !s.success()) && !p.termed)
-        .map(|p| format!("{} ended with {}", p.name, describe(p.status.expect("checked"))));
+        .map(|p| {
+            format!(
+                "{} ended with {}",
+                p.name,
+                describe(p.status.expect("checked"))
+            )
+        });
     if let Some(sig) = interrupted {
         bail!("interrupted by signal {sig}; stopped every process of run {run}");
     }
@@ -201,7 +231,10 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     match code {
         Some(0) | Some(2) => {}
         _ => {
-            let how = coordinator.status.map(describe).unwrap_or_else(|| "no status".into());
+            let how = coordinator
+                .status
+                .map(describe)
+                .unwrap_or_else(|| "no status".into());
             match first_failure {
                 Some(f) => bail!("run {run} failed: {f}; the coordinator ended with {how}"),
                 None => bail!("run {run} failed: the coordinator ended with {how}"),
@@ -216,11 +249,16 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     if !quiet {
         crate::summary::print(&result, &path);
     }
-    Ok(if code == Some(0) { ExitCode::SUCCESS } else { ExitCode::from(2) })
+    Ok(if code == Some(0) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(2)
+    })
 }
 
 fn read_result(path: &Path) -> Result<RunResult> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read the coordinator's {}", path.display()))?;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the coordinator's {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("cannot parse {}", path.display()))
 }
 
@@ -237,12 +275,18 @@ fn supervise(procs: &mut [Proc], rx: &mpsc::Receiver<Event>, stop_now: bool) -> 
             if p.status.is_some() {
                 continue;
             }
-            let Ok(Some(status)) = p.child.try_wait() else { continue };
+            let Ok(Some(status)) = p.child.try_wait() else {
+                continue;
+            };
             p.status = Some(status);
             debug!(process = %p.name, status = %describe(status), "exited");
             let by = if i == 0 {
                 // Coordinator done: nodes follow its Shutdown; if it failed, stop them soon.
-                if matches!(status.code(), Some(0) | Some(2)) { NODES_AFTER_COORDINATOR } else { FAILURE_GRACE }
+                if matches!(status.code(), Some(0) | Some(2)) {
+                    NODES_AFTER_COORDINATOR
+                } else {
+                    FAILURE_GRACE
+                }
             } else if status.success() {
                 continue;
             } else {
@@ -268,11 +312,15 @@ fn supervise(procs: &mut [Proc], rx: &mpsc::Receiver<Event>, stop_now: bool) -> 
             }
             continue;
         }
-        let next = [term_at.filter(|_| kill_at.is_none()), kill_at, Some(now + BACKSTOP)]
-            .into_iter()
-            .flatten()
-            .min()
-            .expect("the backstop is always there");
+        let next = [
+            term_at.filter(|_| kill_at.is_none()),
+            kill_at,
+            Some(now + BACKSTOP),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+        .expect("the backstop is always there");
         match rx.recv_timeout(next.saturating_duration_since(now)) {
             Ok(Event::Signal(s)) => {
                 interrupted.get_or_insert(s);

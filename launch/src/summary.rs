@@ -8,16 +8,24 @@ use coordinator::report::RunResult;
 pub fn print(r: &RunResult, path: &Path) {
     println!("scenario        {}", r.scenario);
     println!("method          {}", r.method);
-    println!("status          {} after {} iterations ({} rounds): {}", r.status, r.iterations, r.rounds, r.reason);
+    println!(
+        "status          {} after {} iterations ({} rounds): {}",
+        r.status, r.iterations, r.rounds, r.reason
+    );
     if let Some(last) = r.history.last() {
         println!(
             "last figures    NSSE_z {:.3e}, NSSE_beta {}, step {:.3e}",
             last.nsse_z,
-            last.nsse_beta.map(|b| format!("{b:.3e}")).unwrap_or_else(|| "-".into()),
+            last.nsse_beta
+                .map(|b| format!("{b:.3e}"))
+                .unwrap_or_else(|| "-".into()),
             last.step
         );
     }
-    println!("J hierarchical  {:.12}  (arms {:.6}, object {:.6})", r.cost, r.cost_split.arms, r.cost_split.object);
+    println!(
+        "J hierarchical  {:.12}  (arms {:.6}, object {:.6})",
+        r.cost, r.cost_split.arms, r.cost_split.object
+    );
     if let (Some(c), Some(gap)) = (r.centralized_cost, r.relative_gap) {
         println!("J centralised   {c:.12}  (relative gap {gap:.3e})");
     }
@@ -28,7 +36,11 @@ pub fn print(r: &RunResult, path: &Path) {
         println!("note            the paper's scheme holds the prices at zero: its consistent point is not the optimum");
     }
     if !r.processes.is_empty() {
-        let names: Vec<String> = r.processes.iter().map(|p| format!("{} ({})", p.name, p.pid)).collect();
+        let names: Vec<String> = r
+            .processes
+            .iter()
+            .map(|p| format!("{} ({})", p.name, p.pid))
+            .collect();
         println!("processes       {}", names.join(", "));
     }
     println!("wall time       {:.3} s", r.wall_seconds);

@@ -10,7 +10,11 @@ use subsystem_node::scenario::builtin;
 use subsystem_node::sweep::Cluster;
 
 fn guess(p: &Problem) -> Vec<f64> {
-    p.scenario.initial_guess().iter().flat_map(|g| (0..p.intervals).flat_map(move |_| *g)).collect()
+    p.scenario
+        .initial_guess()
+        .iter()
+        .flat_map(|g| (0..p.intervals).flat_map(move |_| *g))
+        .collect()
 }
 
 fn bench(c: &mut Criterion) {
@@ -18,11 +22,17 @@ fn bench(c: &mut Criterion) {
         let p = Problem::new(&builtin(name).unwrap());
         let tau = guess(&p);
         let mut ocp = Ocp::new(&p, Cluster::coupled(&p));
-        c.bench_function(&format!("{name}/coupled_simulation"), |b| b.iter(|| black_box(ocp.cost(black_box(&tau)))));
-        c.bench_function(&format!("{name}/adjoint_gradient"), |b| b.iter(|| black_box(ocp.gradient(black_box(&tau)))));
+        c.bench_function(&format!("{name}/coupled_simulation"), |b| {
+            b.iter(|| black_box(ocp.cost(black_box(&tau))))
+        });
+        c.bench_function(&format!("{name}/adjoint_gradient"), |b| {
+            b.iter(|| black_box(ocp.gradient(black_box(&tau))))
+        });
         if name == "dual-arm" {
             let mut h = nalgebra::DMatrix::zeros(0, 0);
-            c.bench_function(&format!("{name}/exact_hessian"), |b| b.iter(|| ocp.hessian(&p, black_box(&tau), &mut h)));
+            c.bench_function(&format!("{name}/exact_hessian"), |b| {
+                b.iter(|| ocp.hessian(&p, black_box(&tau), &mut h))
+            });
         }
     }
     // One object-aware arm: a cold solve from the initial guess and a warm one.
@@ -34,7 +44,13 @@ fn bench(c: &mut Criterion) {
     let zb = c0.sweep().arm_positions(1).to_vec();
     let bs: Vec<f64> = c0.sweep().input_sensitivity(1).iter().map(|v| -v).collect();
     assert_eq!(zb.len(), seq);
-    let fresh = LocalProblem::new(&p, Subsystem::Arm(0), LocalKind::ObjectAware, default_options(LocalKind::ObjectAware)).unwrap();
+    let fresh = LocalProblem::new(
+        &p,
+        Subsystem::Arm(0),
+        LocalKind::ObjectAware,
+        default_options(LocalKind::ObjectAware),
+    )
+    .unwrap();
     c.bench_function("dual-arm/local_solve_cold", |b| {
         b.iter(|| {
             let mut l = fresh.clone();
@@ -43,9 +59,19 @@ fn bench(c: &mut Criterion) {
     });
     let mut warm = fresh.clone();
     warm.respond(&zb, &bs).unwrap();
-    c.bench_function("dual-arm/local_solve_warm", |b| b.iter(|| black_box(warm.respond(&zb, &bs).unwrap())));
-    let mut object = LocalProblem::new(&p, Subsystem::Object, LocalKind::ObjectAware, default_options(LocalKind::ObjectAware)).unwrap();
-    c.bench_function("dual-arm/object_response", |b| b.iter(|| black_box(object.respond(&zb, &bs).unwrap())));
+    c.bench_function("dual-arm/local_solve_warm", |b| {
+        b.iter(|| black_box(warm.respond(&zb, &bs).unwrap()))
+    });
+    let mut object = LocalProblem::new(
+        &p,
+        Subsystem::Object,
+        LocalKind::ObjectAware,
+        default_options(LocalKind::ObjectAware),
+    )
+    .unwrap();
+    c.bench_function("dual-arm/object_response", |b| {
+        b.iter(|| black_box(object.respond(&zb, &bs).unwrap()))
+    });
 }
 
 criterion_group! {

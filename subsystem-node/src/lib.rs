@@ -6,10 +6,10 @@ pub mod error;
 pub mod scenario;
 
 pub use error::{Error, Result};
-pub mod model;
-pub mod scalar;
-pub mod sweep;
-pub mod ocp;
-pub mod solver;
 pub mod local;
+pub mod model;
+pub mod ocp;
+pub mod scalar;
+pub mod solver;
+pub mod sweep;
 pub mod trajectory;

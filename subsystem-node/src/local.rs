@@ -111,23 +111,55 @@ pub struct Tangent {
 
 impl LocalProblem {
     /// The local problem of `subsystem`, warm-started at the scenario's initial guess.
-    pub fn new(problem: &Problem, subsystem: Subsystem, kind: LocalKind, options: SolverOptions) -> crate::Result<Self> {
+    pub fn new(
+        problem: &Problem,
+        subsystem: Subsystem,
+        kind: LocalKind,
+        options: SolverOptions,
+    ) -> crate::Result<Self> {
         let (cluster, tau, kbar) = match subsystem {
             Subsystem::Arm(i) => {
                 if i >= problem.arm_count() {
                     return Err(crate::Error::Scenario {
                         field: "arm".into(),
-                        reason: format!("subsystem arm-{} does not exist: the scenario has {} arms", i + 1, problem.arm_count()),
+                        reason: format!(
+                            "subsystem arm-{} does not exist: the scenario has {} arms",
+                            i + 1,
+                            problem.arm_count()
+                        ),
                     });
                 }
                 let guess = problem.scenario.initial_guess()[i];
                 let tau = (0..problem.intervals).flat_map(|_| guess).collect();
                 let object = kind == LocalKind::ObjectAware;
-                (Cluster { arms: vec![i], object }, tau, stiffness_without(problem, Some(i)))
+                (
+                    Cluster {
+                        arms: vec![i],
+                        object,
+                    },
+                    tau,
+                    stiffness_without(problem, Some(i)),
+                )
             }
-            Subsystem::Object => (Cluster { arms: vec![], object: true }, Vec::new(), stiffness_without(problem, None)),
+            Subsystem::Object => (
+                Cluster {
+                    arms: vec![],
+                    object: true,
+                },
+                Vec::new(),
+                stiffness_without(problem, None),
+            ),
         };
-        Ok(Self { subsystem, kind, problem: problem.clone(), ocp: Ocp::new(problem, cluster), tau, options, kbar, factors: None })
+        Ok(Self {
+            subsystem,
+            kind,
+            problem: problem.clone(),
+            ocp: Ocp::new(problem, cluster),
+            tau,
+            options,
+            kbar,
+            factors: None,
+        })
     }
 
     /// Current torques (the warm start of the next round).
@@ -138,7 +170,11 @@ impl LocalProblem {
     /// Replaces the warm start (for example after a restart).
     pub fn set_torques(&mut self, tau: &[f64]) -> crate::Result<()> {
         if tau.len() != self.tau.len() {
-            return Err(crate::Error::Dimension { what: "torques".into(), expected: self.tau.len(), got: tau.len() });
+            return Err(crate::Error::Dimension {
+                what: "torques".into(),
+                expected: self.tau.len(),
+                got: tau.len(),
+            });
         }
         self.tau.copy_from_slice(tau);
         Ok(())
@@ -158,12 +194,22 @@ impl LocalProblem {
     /// local problem warm-started from the last round, and reports.
     pub fn respond(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Response> {
         let seq = 2 * self.problem.samples();
-        for (what, s) in [("first prediction sequence", first), ("second prediction sequence", second)] {
+        for (what, s) in [
+            ("first prediction sequence", first),
+            ("second prediction sequence", second),
+        ] {
             if s.len() != seq {
-                return Err(crate::Error::Dimension { what: format!("{} {what}", self.subsystem), expected: seq, got: s.len() });
+                return Err(crate::Error::Dimension {
+                    what: format!("{} {what}", self.subsystem),
+                    expected: seq,
+                    got: s.len(),
+                });
             }
             if s.iter().any(|v| !v.is_finite()) {
-                return Err(crate::Error::NonFinite(format!("{} {what}", self.subsystem)));
+                return Err(crate::Error::NonFinite(format!(
+                    "{} {what}",
+                    self.subsystem
+                )));
             }
         }
         let exo = &mut self.ocp.exogenous;
@@ -178,7 +224,10 @@ impl LocalProblem {
                 let k = self.kbar;
                 exo.force.clear();
                 exo.force.extend(first.chunks_exact(2).flat_map(|z| {
-                    [k[0][0] * z[0] + k[0][1] * z[1], k[1][0] * z[0] + k[1][1] * z[1]]
+                    [
+                        k[0][0] * z[0] + k[0][1] * z[1],
+                        k[1][0] * z[0] + k[1][1] * z[1],
+                    ]
                 }));
                 exo.object_price.clear();
                 exo.object_price.extend_from_slice(second);
@@ -219,21 +268,32 @@ impl LocalProblem {
     /// The exogenous tangent of a pair of prediction tangents (see the module table).
     fn exogenous_tangent(&self, first: &[f64], second: &[f64]) -> Exogenous {
         match (self.subsystem, self.kind) {
-            (Subsystem::Object, _) => Exogenous { force: first.to_vec(), object_price: second.to_vec(), ..Default::default() },
+            (Subsystem::Object, _) => Exogenous {
+                force: first.to_vec(),
+                object_price: second.to_vec(),
+                ..Default::default()
+            },
             (Subsystem::Arm(_), LocalKind::ObjectAware) => {
                 let k = self.kbar;
                 Exogenous {
                     force: first
                         .chunks_exact(2)
-                        .flat_map(|z| [k[0][0] * z[0] + k[0][1] * z[1], k[1][0] * z[0] + k[1][1] * z[1]])
+                        .flat_map(|z| {
+                            [
+                                k[0][0] * z[0] + k[0][1] * z[1],
+                                k[1][0] * z[0] + k[1][1] * z[1],
+                            ]
+                        })
                         .collect(),
                     object_price: second.to_vec(),
                     ..Default::default()
                 }
             }
-            (Subsystem::Arm(_), LocalKind::PriceOnly) => {
-                Exogenous { position: first.to_vec(), arm_price: second.to_vec(), ..Default::default() }
-            }
+            (Subsystem::Arm(_), LocalKind::PriceOnly) => Exogenous {
+                position: first.to_vec(),
+                arm_price: second.to_vec(),
+                ..Default::default()
+            },
         }
     }
 
@@ -244,27 +304,47 @@ impl LocalProblem {
     /// sweeps. Call after [`Self::respond`].
     pub fn tangent(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Tangent> {
         let seq = 2 * self.problem.samples();
-        for (what, s) in [("first tangent sequence", first), ("second tangent sequence", second)] {
+        for (what, s) in [
+            ("first tangent sequence", first),
+            ("second tangent sequence", second),
+        ] {
             if s.len() != seq {
-                return Err(crate::Error::Dimension { what: format!("{} {what}", self.subsystem), expected: seq, got: s.len() });
+                return Err(crate::Error::Dimension {
+                    what: format!("{} {what}", self.subsystem),
+                    expected: seq,
+                    got: s.len(),
+                });
             }
             if s.iter().any(|v| !v.is_finite()) {
-                return Err(crate::Error::NonFinite(format!("{} {what}", self.subsystem)));
+                return Err(crate::Error::NonFinite(format!(
+                    "{} {what}",
+                    self.subsystem
+                )));
             }
         }
         let d_exo = self.exogenous_tangent(first, second);
         let n = self.tau.len();
         let tau = self.tau.clone();
         let is_arm = matches!(self.subsystem, Subsystem::Arm(_));
-        let pick = |sw: &crate::sweep::Sweep<crate::scalar::Dual<1>>| -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-            let g: Vec<f64> = sw.gradient().iter().map(|v| v.d[0]).collect();
-            if is_arm {
-                (g, sw.arm_positions(0).iter().map(|v| v.d[0]).collect(), sw.input_sensitivity(0).iter().map(|v| -v.d[0]).collect())
-            } else {
-                (g, sw.object_positions().iter().map(|v| v.d[0]).collect(), sw.anchor_sensitivity().iter().map(|v| -v.d[0]).collect())
-            }
-        };
-        let (gu, mut positions, mut price) = pick(self.ocp.directional(&self.problem, &tau, &[], &d_exo));
+        let pick =
+            |sw: &crate::sweep::Sweep<crate::scalar::Dual<1>>| -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+                let g: Vec<f64> = sw.gradient().iter().map(|v| v.d[0]).collect();
+                if is_arm {
+                    (
+                        g,
+                        sw.arm_positions(0).iter().map(|v| v.d[0]).collect(),
+                        sw.input_sensitivity(0).iter().map(|v| -v.d[0]).collect(),
+                    )
+                } else {
+                    (
+                        g,
+                        sw.object_positions().iter().map(|v| v.d[0]).collect(),
+                        sw.anchor_sensitivity().iter().map(|v| -v.d[0]).collect(),
+                    )
+                }
+            };
+        let (gu, mut positions, mut price) =
+            pick(self.ocp.directional(&self.problem, &tau, &[], &d_exo));
         let mut torques = Vec::new();
         if n > 0 {
             if self.factors.is_none() {
@@ -278,9 +358,15 @@ impl LocalProblem {
                 .as_ref()
                 .and_then(|f| f.solve(&rhs))
                 .filter(|d| d.iter().all(|v| v.is_finite()))
-                .ok_or_else(|| crate::Error::NonFinite(format!("{} local Hessian is singular", self.subsystem)))?;
+                .ok_or_else(|| {
+                    crate::Error::NonFinite(format!("{} local Hessian is singular", self.subsystem))
+                })?;
             torques = dtau.iter().copied().collect();
-            let (_, p_tau, b_tau) = pick(self.ocp.directional(&self.problem, &tau, &torques, &Exogenous::default()));
+            let (_, p_tau, b_tau) =
+                pick(
+                    self.ocp
+                        .directional(&self.problem, &tau, &torques, &Exogenous::default()),
+                );
             for (a, b) in positions.iter_mut().zip(&p_tau) {
                 *a += b;
             }
@@ -288,7 +374,11 @@ impl LocalProblem {
                 *a += b;
             }
         }
-        Ok(Tangent { positions, price, torques })
+        Ok(Tangent {
+            positions,
+            price,
+            torques,
+        })
     }
 }
 

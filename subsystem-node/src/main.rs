@@ -96,7 +96,10 @@ fn run(args: &Args) -> Result<()> {
     let idle = seconds("idle-seconds", args.idle_seconds)?;
     let (run, id) = (&args.run, args.subsystem);
     info!(run = %run, subsystem = %id, "waiting for the coordinator's services");
-    let options = NodeOptions { open_timeout: wait, ..NodeOptions::default() };
+    let options = NodeOptions {
+        open_timeout: wait,
+        ..NodeOptions::default()
+    };
     // The response shape comes with `Setup`: open with a placeholder capacity and size the
     // publisher once the scenario is known.
     let mut link = NodeLink::open(run, id, 1, &options).with_context(|| {
@@ -150,7 +153,10 @@ impl Worker {
             .with_context(|| format!("local problem of {id}"))?;
         let samples = problem.samples();
         let shape = |n: usize| -> Result<Shape> {
-            Ok(Shape::new(n as u32, u32::try_from(samples).context("samples exceed u32")?))
+            Ok(Shape::new(
+                n as u32,
+                u32::try_from(samples).context("samples exceed u32")?,
+            ))
         };
         let (prediction, response) = (shape(2)?, shape(response_sequences(id))?);
         anyhow::ensure!(
@@ -165,7 +171,13 @@ impl Worker {
             samples,
             "set up"
         );
-        Ok(Self { local, prediction, response, samples, payload: vec![0.0; len] })
+        Ok(Self {
+            local,
+            prediction,
+            response,
+            samples,
+            payload: vec![0.0; len],
+        })
     }
 
     /// Solves round `round` and fills `self.payload`; returns the summary.
@@ -218,16 +230,26 @@ fn summary(r: &Response) -> SolveSummary {
 fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
     let id = link.subsystem();
     let mut worker = loop {
-        match link.wait(Instant::now() + idle).context("waiting for Setup")? {
-            None => bail!("no Setup from the coordinator within {} s", idle.as_secs_f64()),
+        match link
+            .wait(Instant::now() + idle)
+            .context("waiting for Setup")?
+        {
+            None => bail!(
+                "no Setup from the coordinator within {} s",
+                idle.as_secs_f64()
+            ),
             Some(NodeEvent::Control(ControlToNode::Setup(setup))) => {
                 let worker = Worker::new(id, &setup)?;
                 link.set_response_capacity(worker.payload.len())
                     .context("sizing the response publisher")?;
                 break worker;
             }
-            Some(NodeEvent::Control(ControlToNode::Shutdown(s))) => return Ok(End::Shutdown(s.reason)),
-            Some(NodeEvent::Prediction(_)) => warn!(subsystem = %id, "prediction before Setup dropped"),
+            Some(NodeEvent::Control(ControlToNode::Shutdown(s))) => {
+                return Ok(End::Shutdown(s.reason))
+            }
+            Some(NodeEvent::Prediction(_)) => {
+                warn!(subsystem = %id, "prediction before Setup dropped")
+            }
             Some(NodeEvent::CoordinatorDied) => bail!("the coordinator died before sending Setup"),
             Some(NodeEvent::TerminationRequested) => return Ok(End::Signal),
         }
@@ -235,11 +257,18 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
 
     let mut next_round = 0u64;
     loop {
-        let event = link.wait(Instant::now() + idle).context("waiting for predictions")?;
+        let event = link
+            .wait(Instant::now() + idle)
+            .context("waiting for predictions")?;
         let received = match event {
-            None => bail!("no message from the coordinator for {} s; giving up", idle.as_secs_f64()),
+            None => bail!(
+                "no message from the coordinator for {} s; giving up",
+                idle.as_secs_f64()
+            ),
             Some(NodeEvent::Prediction(p)) => p,
-            Some(NodeEvent::Control(ControlToNode::Shutdown(s))) => return Ok(End::Shutdown(s.reason)),
+            Some(NodeEvent::Control(ControlToNode::Shutdown(s))) => {
+                return Ok(End::Shutdown(s.reason))
+            }
             Some(NodeEvent::Control(ControlToNode::Setup(_))) => {
                 warn!(subsystem = %id, "second Setup ignored");
                 continue;
@@ -247,21 +276,24 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
             Some(NodeEvent::CoordinatorDied) => bail!("the coordinator died (round {next_round})"),
             Some(NodeEvent::TerminationRequested) => return Ok(End::Signal),
         };
-        let prediction = match link.decode(&received, RoundRule::AtLeast(next_round), worker.prediction) {
-            Ok(ToNode::Predict(p)) => p,
-            Ok(ToNode::Shutdown { round, .. }) => {
-                return Ok(End::Shutdown(format!("shutdown on the prediction channel at round {round}")))
-            }
-            Err(ProtocolError::RoundMismatch { got, .. }) => {
-                debug!(subsystem = %id, got, next_round, "stale prediction dropped");
-                continue;
-            }
-            Err(e @ ProtocolError::NonceMismatch { .. }) => {
-                warn!(subsystem = %id, error = %e, "prediction of another session dropped");
-                continue;
-            }
-            Err(e) => return Err(e).context("invalid prediction"),
-        };
+        let prediction =
+            match link.decode(&received, RoundRule::AtLeast(next_round), worker.prediction) {
+                Ok(ToNode::Predict(p)) => p,
+                Ok(ToNode::Shutdown { round, .. }) => {
+                    return Ok(End::Shutdown(format!(
+                        "shutdown on the prediction channel at round {round}"
+                    )))
+                }
+                Err(ProtocolError::RoundMismatch { got, .. }) => {
+                    debug!(subsystem = %id, got, next_round, "stale prediction dropped");
+                    continue;
+                }
+                Err(e @ ProtocolError::NonceMismatch { .. }) => {
+                    warn!(subsystem = %id, error = %e, "prediction of another session dropped");
+                    continue;
+                }
+                Err(e) => return Err(e).context("invalid prediction"),
+            };
         let round = prediction.round;
         match worker.solve(prediction.data) {
             Ok(summary) => {
@@ -286,7 +318,9 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
                     gradient_norm: f64::NAN,
                     solve_seconds: 0.0,
                 };
-                if let Err(send) = link.send_response(round, worker.response, failed, &worker.payload) {
+                if let Err(send) =
+                    link.send_response(round, worker.response, failed, &worker.payload)
+                {
                     warn!(subsystem = %id, error = %send, "could not report the failed solve");
                 }
                 return Err(e).with_context(|| format!("local solve of round {round}"));

@@ -343,7 +343,12 @@ impl ObjectModel {
     /// Vector-Jacobian product of [`Self::derivative`]; the spring force's adjoint is
     /// added to `force_bar`.
     #[inline(always)]
-    pub fn derivative_vjp<T: Real>(&self, k_bar: &[T; 4], x_bar: &mut [T; 4], force_bar: &mut [T; 2]) {
+    pub fn derivative_vjp<T: Real>(
+        &self,
+        k_bar: &[T; 4],
+        x_bar: &mut [T; 4],
+        force_bar: &mut [T; 2],
+    ) {
         let inv_m = 1.0 / self.mass;
         x_bar[2] += k_bar[0] - k_bar[2] * (self.friction * inv_m);
         x_bar[3] += k_bar[1] - k_bar[3] * (self.friction * inv_m);
@@ -391,11 +396,17 @@ impl Problem {
         let nf = hz.intervals * hz.substeps;
         let eval = |r: &crate::scenario::ReferenceSpec, t: f64| -> [f64; 2] {
             let ph = (2.0 * std::f64::consts::PI * t / r.period).sin();
-            [r.offset[0] + r.amplitude[0] * ph, r.offset[1] + r.amplitude[1] * ph]
+            [
+                r.offset[0] + r.amplitude[0] * ph,
+                r.offset[1] + r.amplitude[1] * ph,
+            ]
         };
-        let force_reference = (0..=nf).map(|j| eval(&scenario.cost.force_reference, j as f64 * step)).collect();
-        let position_reference =
-            (0..=nf).map(|j| eval(&scenario.cost.position_reference, j as f64 * step)).collect();
+        let force_reference = (0..=nf)
+            .map(|j| eval(&scenario.cost.force_reference, j as f64 * step))
+            .collect();
+        let position_reference = (0..=nf)
+            .map(|j| eval(&scenario.cost.position_reference, j as f64 * step))
+            .collect();
         Self {
             scenario: scenario.clone(),
             arms,

@@ -52,7 +52,10 @@ fn to_tangent(value: &[f64], tangent: &[f64], dst: &mut Vec<TDual>) {
     if value.is_empty() && tangent.is_empty() {
         return;
     }
-    dst.extend((0..n).map(|i| TDual { v: value.get(i).copied().unwrap_or(0.0), d: [tangent.get(i).copied().unwrap_or(0.0)] }));
+    dst.extend((0..n).map(|i| TDual {
+        v: value.get(i).copied().unwrap_or(0.0),
+        d: [tangent.get(i).copied().unwrap_or(0.0)],
+    }));
 }
 
 fn to_dual(src: &[f64], dst: &mut Vec<HDual>) {
@@ -147,7 +150,9 @@ impl Ocp {
         d_exogenous: &Exogenous,
     ) -> &Sweep<Dual<1>> {
         let cluster = self.sweep.cluster.clone();
-        let sweep = self.tangent.get_or_insert_with(|| Box::new(Sweep::new(problem, cluster)));
+        let sweep = self
+            .tangent
+            .get_or_insert_with(|| Box::new(Sweep::new(problem, cluster)));
         let e = &self.exogenous;
         let [t, p, f, ap, op] = &mut self.tangent_inputs;
         to_tangent(tau, d_tau, t);
@@ -158,7 +163,13 @@ impl Ocp {
         to_tangent(&e.force, &d_exogenous.force, f);
         to_tangent(&e.arm_price, &d_exogenous.arm_price, ap);
         to_tangent(&e.object_price, &d_exogenous.object_price, op);
-        let inputs = Inputs { tau_ff: t, exo_position: p, exo_force: f, arm_price: ap, object_price: op };
+        let inputs = Inputs {
+            tau_ff: t,
+            exo_position: p,
+            exo_force: f,
+            arm_price: ap,
+            object_price: op,
+        };
         sweep.forward(&inputs);
         sweep.reverse(&inputs);
         self.evaluations += 1;
@@ -172,7 +183,9 @@ impl Ocp {
             *out = DMatrix::zeros(n, n);
         }
         let cluster = self.sweep.cluster.clone();
-        let dual = self.dual.get_or_insert_with(|| Box::new(Sweep::new(problem, cluster)));
+        let dual = self
+            .dual
+            .get_or_insert_with(|| Box::new(Sweep::new(problem, cluster)));
         let e = &self.exogenous;
         to_dual(&e.position, &mut self.dual_exogenous[0]);
         to_dual(&e.force, &mut self.dual_exogenous[1]);

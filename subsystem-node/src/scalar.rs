@@ -63,7 +63,10 @@ pub struct Dual<const D: usize> {
 impl<const D: usize> Default for Dual<D> {
     #[inline(always)]
     fn default() -> Self {
-        Self { v: 0.0, d: [0.0; D] }
+        Self {
+            v: 0.0,
+            d: [0.0; D],
+        }
     }
 }
 
@@ -189,7 +192,10 @@ impl<const D: usize> MulAssign<f64> for Dual<D> {
 impl<const D: usize> Real for Dual<D> {
     #[inline(always)]
     fn cst(value: f64) -> Self {
-        Self { v: value, d: [0.0; D] }
+        Self {
+            v: value,
+            d: [0.0; D],
+        }
     }
     #[inline(always)]
     fn re(self) -> f64 {
@@ -227,12 +233,18 @@ pub(crate) mod v2 {
     /// `K * a` with a constant (symmetric) matrix `K`.
     #[inline(always)]
     pub fn mat<T: Real>(k: &[[f64; 2]; 2], a: [T; 2]) -> [T; 2] {
-        [a[0] * k[0][0] + a[1] * k[0][1], a[0] * k[1][0] + a[1] * k[1][1]]
+        [
+            a[0] * k[0][0] + a[1] * k[0][1],
+            a[0] * k[1][0] + a[1] * k[1][1],
+        ]
     }
     /// `K^T * a`.
     #[inline(always)]
     pub fn mat_t<T: Real>(k: &[[f64; 2]; 2], a: [T; 2]) -> [T; 2] {
-        [a[0] * k[0][0] + a[1] * k[1][0], a[0] * k[0][1] + a[1] * k[1][1]]
+        [
+            a[0] * k[0][0] + a[1] * k[1][0],
+            a[0] * k[0][1] + a[1] * k[1][1],
+        ]
     }
     #[inline(always)]
     pub fn cst<T: Real>(a: [f64; 2]) -> [T; 2] {

@@ -24,7 +24,10 @@ impl NodeSettings {
     /// local solver options.
     #[allow(dead_code)] // used by the coordinator only
     pub fn for_kind(kind: LocalKind) -> Self {
-        Self { local_kind: kind, solver: subsystem_node::local::default_options(kind) }
+        Self {
+            local_kind: kind,
+            solver: subsystem_node::local::default_options(kind),
+        }
     }
 
     /// The bytes for `Setup.settings`.

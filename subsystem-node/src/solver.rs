@@ -183,18 +183,30 @@ impl Objective for OcpObjective<'_> {
 }
 
 /// Solves `ocp` over `tau` (warm start in, solution out).
-pub fn solve(problem: &Problem, ocp: &mut Ocp, tau: &mut [f64], options: &SolverOptions) -> SolveReport {
+pub fn solve(
+    problem: &Problem,
+    ocp: &mut Ocp,
+    tau: &mut [f64],
+    options: &SolverOptions,
+) -> SolveReport {
     solve_objective(&mut OcpObjective { problem, ocp }, tau, options)
 }
 
 /// Solves any [`Objective`] over `x` (warm start in, solution out).
-pub fn solve_objective(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOptions) -> SolveReport {
+pub fn solve_objective(
+    obj: &mut dyn Objective,
+    tau: &mut [f64],
+    options: &SolverOptions,
+) -> SolveReport {
     let start = Instant::now();
     let evals0 = obj.evaluations();
     let mut report = match options.method {
         LocalMethod::Newton => trust_region(obj, tau, options, start),
         LocalMethod::Stationary => newton(obj, tau, options, true, start),
-        LocalMethod::Gradient { step_size, threshold } => gradient(obj, tau, options, step_size, threshold, start),
+        LocalMethod::Gradient {
+            step_size,
+            threshold,
+        } => gradient(obj, tau, options, step_size, threshold, start),
     };
     report.evaluations = obj.evaluations() - evals0;
     report.seconds = start.elapsed().as_secs_f64();
@@ -207,9 +219,15 @@ fn newton_direction(h: &DMatrix<f64>, g: &[f64], stationary: bool) -> Option<DVe
     let n = g.len();
     let rhs = DVector::from_iterator(n, g.iter().map(|v| -v));
     if stationary {
-        return h.clone().lu().solve(&rhs).filter(|d| d.iter().all(|v| v.is_finite()));
+        return h
+            .clone()
+            .lu()
+            .solve(&rhs)
+            .filter(|d| d.iter().all(|v| v.is_finite()));
     }
-    let scale = (0..n).fold(0.0f64, |m, i| m.max(h[(i, i)].abs())).max(1e-300);
+    let scale = (0..n)
+        .fold(0.0f64, |m, i| m.max(h[(i, i)].abs()))
+        .max(1e-300);
     let mut mu = 0.0;
     for _ in 0..40 {
         let mut shifted = h.clone();
@@ -264,7 +282,11 @@ fn newton(
         }
         obj.hessian(tau, &mut h);
         let Some(mut d) = newton_direction(&h, &g, stationary) else {
-            report.status = if h.iter().all(|v| v.is_finite()) { SolveStatus::Stalled } else { SolveStatus::Diverged };
+            report.status = if h.iter().all(|v| v.is_finite()) {
+                SolveStatus::Stalled
+            } else {
+                SolveStatus::Diverged
+            };
             break;
         };
         let decrement = -g.iter().zip(d.iter()).map(|(a, b)| a * b).sum::<f64>();
@@ -297,7 +319,11 @@ fn newton(
             };
             // At rounding level a full step may not decrease the merit measurably.
             let tiny = step_rel * t <= options.step_tolerance;
-            if ok || (tiny && c_new.is_finite() && (stationary || c_new <= cost + 1e-14 * cost.abs().max(1.0))) {
+            if ok
+                || (tiny
+                    && c_new.is_finite()
+                    && (stationary || c_new <= cost + 1e-14 * cost.abs().max(1.0)))
+            {
                 tau.copy_from_slice(&trial);
                 cost = c_new;
                 g.copy_from_slice(obj.last_gradient());
@@ -394,7 +420,10 @@ fn trust_region_step(h: &DMatrix<f64>, g: &[f64], radius: f64) -> Option<DVector
     let gt = v.transpose() * &gv;
     let e_min = e.min();
     let step_len = |lambda: f64| -> f64 {
-        (0..n).map(|i| (gt[i] / (e[i] + lambda)).powi(2)).sum::<f64>().sqrt()
+        (0..n)
+            .map(|i| (gt[i] / (e[i] + lambda)).powi(2))
+            .sum::<f64>()
+            .sqrt()
     };
     // lambda in (max(0, -e_min), inf): |d| decreases monotonically from +inf (or from the
     // Newton step's length) to 0; bisection on a log scale.
@@ -406,7 +435,11 @@ fn trust_region_step(h: &DMatrix<f64>, g: &[f64], radius: f64) -> Option<DVector
     } else {
         for _ in 0..200 {
             let mid = if lo > 0.0 { (lo * hi).sqrt() } else { 0.5 * hi };
-            let mid = if mid <= lo || mid >= hi { 0.5 * (lo + hi) } else { mid };
+            let mid = if mid <= lo || mid >= hi {
+                0.5 * (lo + hi)
+            } else {
+                mid
+            };
             if step_len(mid) > radius {
                 lo = mid;
             } else {
@@ -433,7 +466,12 @@ fn trust_region_step(h: &DMatrix<f64>, g: &[f64], radius: f64) -> Option<DVector
     d.iter().all(|x| x.is_finite()).then_some(d)
 }
 
-fn trust_region(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOptions, start: Instant) -> SolveReport {
+fn trust_region(
+    obj: &mut dyn Objective,
+    tau: &mut [f64],
+    options: &SolverOptions,
+    start: Instant,
+) -> SolveReport {
     let n = tau.len();
     let mut h = DMatrix::zeros(n, n);
     let mut trial = vec![0.0; n];
@@ -472,7 +510,11 @@ fn trust_region(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOption
             }
         }
         let rhs = DVector::from_iterator(n, g.iter().map(|v| -v));
-        let newton_step = h.clone().cholesky().map(|ch| ch.solve(&rhs)).filter(|d| d.iter().all(|v| v.is_finite()));
+        let newton_step = h
+            .clone()
+            .cholesky()
+            .map(|ch| ch.solve(&rhs))
+            .filter(|d| d.iter().all(|v| v.is_finite()));
         let scale = max_abs(tau).max(1.0);
         let (d, is_newton) = match newton_step {
             Some(d) => {
@@ -510,12 +552,26 @@ fn trust_region(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOption
         let c_new = obj.value_gradient(&trial);
         let actual = cost - c_new;
         let floor = 1e-13 * cost.abs().max(1.0);
-        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor { 1.0 } else { actual / predicted };
+        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor {
+            1.0
+        } else {
+            actual / predicted
+        };
         let step_rel = d.amax() / scale;
         report.iterations += 1;
         report.last_step = step_rel;
         let dn = d.norm();
-        tracing::trace!(iteration = report.iterations, cost, c_new, predicted, ratio, radius, step = dn, is_newton, "trust-region step");
+        tracing::trace!(
+            iteration = report.iterations,
+            cost,
+            c_new,
+            predicted,
+            ratio,
+            radius,
+            step = dn,
+            is_newton,
+            "trust-region step"
+        );
         if !c_new.is_finite() || ratio < 0.25 {
             radius = 0.25 * dn;
         } else if ratio > 0.75 && dn >= 0.99 * radius {

@@ -42,7 +42,10 @@ pub struct Cluster {
 impl Cluster {
     /// The coupled model: every arm and the object.
     pub fn coupled(problem: &Problem) -> Self {
-        Self { arms: (0..problem.arm_count()).collect(), object: true }
+        Self {
+            arms: (0..problem.arm_count()).collect(),
+            object: true,
+        }
     }
 }
 
@@ -127,7 +130,11 @@ impl<T: Real> Sweep<T> {
         let samples = problem.samples();
         let nsub = na + usize::from(cluster.object);
         Self {
-            arms: cluster.arms.iter().map(|&i| problem.arms[i].clone()).collect(),
+            arms: cluster
+                .arms
+                .iter()
+                .map(|&i| problem.arms[i].clone())
+                .collect(),
             object: problem.object.clone(),
             cluster,
             intervals: problem.intervals,
@@ -182,10 +189,19 @@ impl<T: Real> Sweep<T> {
             if got == expected || (optional && got == 0) {
                 Ok(())
             } else {
-                Err(crate::Error::Dimension { what: what.into(), expected, got })
+                Err(crate::Error::Dimension {
+                    what: what.into(),
+                    expected,
+                    got,
+                })
             }
         };
-        expect("tau_ff", inputs.tau_ff.len(), na * 2 * self.intervals, false)?;
+        expect(
+            "tau_ff",
+            inputs.tau_ff.len(),
+            na * 2 * self.intervals,
+            false,
+        )?;
         if self.cluster.object {
             expect("exo_position", inputs.exo_position.len(), 0, false)?;
             expect("exo_force", inputs.exo_force.len(), seq, true)?;
@@ -214,18 +230,32 @@ impl<T: Real> Sweep<T> {
 
     /// Positions and spring force at sample `n` from the cluster state `x` (length
     /// `nx`); stores them and returns nothing.
-    fn sample_outputs(&mut self, inputs: &Inputs<'_, T>, x_offset: usize, from_states: bool, n: usize) {
+    fn sample_outputs(
+        &mut self,
+        inputs: &Inputs<'_, T>,
+        x_offset: usize,
+        from_states: bool,
+        n: usize,
+    ) {
         let na = self.cluster.arms.len();
         let seq = 2 * self.samples();
         for a in 0..na {
-            let x = if from_states { &self.states } else { &self.stage_points };
+            let x = if from_states {
+                &self.states
+            } else {
+                &self.stage_points
+            };
             let q = [x[x_offset + 4 * a], x[x_offset + 4 * a + 1]];
             let p = self.arms[a].position(q);
             self.positions[a * seq + 2 * n] = p[0];
             self.positions[a * seq + 2 * n + 1] = p[1];
         }
         if self.cluster.object {
-            let x = if from_states { &self.states } else { &self.stage_points };
+            let x = if from_states {
+                &self.states
+            } else {
+                &self.stage_points
+            };
             let r = [x[x_offset + 4 * na], x[x_offset + 4 * na + 1]];
             self.positions[na * seq + 2 * n] = r[0];
             self.positions[na * seq + 2 * n + 1] = r[1];
@@ -279,14 +309,20 @@ impl<T: Real> Sweep<T> {
                 let base = (j * 4 + c) * nx;
                 for r in 0..nx {
                     let x = self.states[j * nx + r];
-                    self.stage_points[base + r] =
-                        if c == 0 { x } else { x + self.stage_derivs[base - nx + r] * coeff[c] };
+                    self.stage_points[base + r] = if c == 0 {
+                        x
+                    } else {
+                        x + self.stage_derivs[base - nx + r] * coeff[c]
+                    };
                 }
                 let n = 4 * j + c;
                 self.sample_outputs(inputs, base, false, n);
                 for a in 0..na {
                     let xs: [T; 4] = std::array::from_fn(|r| self.stage_points[base + 4 * a + r]);
-                    let tau = [inputs.tau_ff[a * 2 * self.intervals + 2 * k], inputs.tau_ff[a * 2 * self.intervals + 2 * k + 1]];
+                    let tau = [
+                        inputs.tau_ff[a * 2 * self.intervals + 2 * k],
+                        inputs.tau_ff[a * 2 * self.intervals + 2 * k + 1],
+                    ];
                     let z = self.arm_input(inputs, a, n);
                     let d = self.arms[a].derivative(&xs, tau, z);
                     self.stage_derivs[base + 4 * a..base + 4 * a + 4].copy_from_slice(&d);
@@ -320,7 +356,10 @@ impl<T: Real> Sweep<T> {
             let k = j / self.substeps;
             for a in 0..na {
                 let x: [T; 4] = std::array::from_fn(|r| self.states[j * nx + 4 * a + r]);
-                let tau = [inputs.tau_ff[a * 2 * self.intervals + 2 * k], inputs.tau_ff[a * 2 * self.intervals + 2 * k + 1]];
+                let tau = [
+                    inputs.tau_ff[a * 2 * self.intervals + 2 * k],
+                    inputs.tau_ff[a * 2 * self.intervals + 2 * k + 1],
+                ];
                 let t = self.arms[a].motor_torque(&x, tau);
                 cost.arms += v2::dot(t, t) * self.torque_weight;
             }
@@ -328,10 +367,14 @@ impl<T: Real> Sweep<T> {
         if self.cluster.object {
             for j in 1..=nf {
                 let n = 4 * j;
-                let e = v2::sub(Self::get2(&self.spring, n), v2::cst(self.force_reference[j]));
+                let e = v2::sub(
+                    Self::get2(&self.spring, n),
+                    v2::cst(self.force_reference[j]),
+                );
                 let r = Self::get2(&self.positions[na * seq..], n);
                 let er = v2::sub(r, v2::cst(self.position_reference[j]));
-                cost.object += v2::dot(e, e) * self.force_weight + v2::dot(er, er) * self.position_weight;
+                cost.object +=
+                    v2::dot(e, e) * self.force_weight + v2::dot(er, er) * self.position_weight;
             }
         }
         let samples = self.samples();
@@ -374,12 +417,19 @@ impl<T: Real> Sweep<T> {
             let k = j / self.substeps;
             for a in 0..na {
                 let x: [T; 4] = std::array::from_fn(|r| {
-                    if from_states { self.states[x_offset + 4 * a + r] } else { self.stage_points[x_offset + 4 * a + r] }
+                    if from_states {
+                        self.states[x_offset + 4 * a + r]
+                    } else {
+                        self.stage_points[x_offset + 4 * a + r]
+                    }
                 });
                 let ti = a * 2 * self.intervals + 2 * k;
                 let tau = [inputs.tau_ff[ti], inputs.tau_ff[ti + 1]];
                 let t = self.arms[a].motor_torque(&x, tau);
-                let t_bar = [t[0] * (2.0 * self.torque_weight), t[1] * (2.0 * self.torque_weight)];
+                let t_bar = [
+                    t[0] * (2.0 * self.torque_weight),
+                    t[1] * (2.0 * self.torque_weight),
+                ];
                 let mut xb = [T::default(); 4];
                 let mut tb = [T::default(); 2];
                 self.arms[a].motor_torque_vjp(t_bar, &mut xb, &mut tb);
@@ -395,11 +445,26 @@ impl<T: Real> Sweep<T> {
             let mut rb = Self::get2_or_zero(inputs.object_price, 0, n);
             rb = [-rb[0], -rb[1]];
             if is_grid && j >= 1 {
-                let e = v2::sub(Self::get2(&self.spring, n), v2::cst(self.force_reference[j]));
-                s_bar = v2::add(s_bar, [e[0] * (2.0 * self.force_weight), e[1] * (2.0 * self.force_weight)]);
+                let e = v2::sub(
+                    Self::get2(&self.spring, n),
+                    v2::cst(self.force_reference[j]),
+                );
+                s_bar = v2::add(
+                    s_bar,
+                    [
+                        e[0] * (2.0 * self.force_weight),
+                        e[1] * (2.0 * self.force_weight),
+                    ],
+                );
                 let r = Self::get2(&self.positions[na * seq..], n);
                 let er = v2::sub(r, v2::cst(self.position_reference[j]));
-                rb = v2::add(rb, [er[0] * (2.0 * self.position_weight), er[1] * (2.0 * self.position_weight)]);
+                rb = v2::add(
+                    rb,
+                    [
+                        er[0] * (2.0 * self.position_weight),
+                        er[1] * (2.0 * self.position_weight),
+                    ],
+                );
             }
             for a in 0..na {
                 rb = v2::add(rb, Self::get2(&self.z_bar[a * seq..], n));
@@ -419,9 +484,15 @@ impl<T: Real> Sweep<T> {
                 pb = v2::add(pb, v2::mat_t(&self.arms[a].stiffness, s_bar));
             }
             let q = if from_states {
-                [self.states[x_offset + 4 * a], self.states[x_offset + 4 * a + 1]]
+                [
+                    self.states[x_offset + 4 * a],
+                    self.states[x_offset + 4 * a + 1],
+                ]
             } else {
-                [self.stage_points[x_offset + 4 * a], self.stage_points[x_offset + 4 * a + 1]]
+                [
+                    self.stage_points[x_offset + 4 * a],
+                    self.stage_points[x_offset + 4 * a + 1],
+                ]
             };
             let qb = self.arms[a].position_vjp(q, pb);
             self.stage_bar[4 * a] += qb[0];

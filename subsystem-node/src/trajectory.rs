@@ -29,9 +29,18 @@ pub struct Trajectory {
 
 /// Simulates the coupled model under `tau_ff` (per arm `2N`, concatenated) and returns
 /// its cost split and trajectories.
-pub fn coupled_trajectory(problem: &Problem, tau_ff: &[f64]) -> crate::Result<(CostParts<f64>, Trajectory)> {
+pub fn coupled_trajectory(
+    problem: &Problem,
+    tau_ff: &[f64],
+) -> crate::Result<(CostParts<f64>, Trajectory)> {
     let mut sweep = Sweep::<f64>::new(problem, Cluster::coupled(problem));
-    let inputs = Inputs { tau_ff, exo_position: &[], exo_force: &[], arm_price: &[], object_price: &[] };
+    let inputs = Inputs {
+        tau_ff,
+        exo_position: &[],
+        exo_force: &[],
+        arm_price: &[],
+        object_price: &[],
+    };
     sweep.check(&inputs)?;
     if tau_ff.iter().any(|v| !v.is_finite()) {
         return Err(crate::Error::NonFinite("tau_ff".into()));
@@ -46,9 +55,15 @@ pub fn coupled_trajectory(problem: &Problem, tau_ff: &[f64]) -> crate::Result<(C
     let spring = sweep.spring_force();
     let traj = Trajectory {
         times: (0..=nf).map(|j| j as f64 * problem.step).collect(),
-        arm_angles: (0..na).map(|a| (0..=nf).map(|j| pair(j, 4 * a)).collect()).collect(),
-        arm_rates: (0..na).map(|a| (0..=nf).map(|j| pair(j, 4 * a + 2)).collect()).collect(),
-        motor_torques: (0..na).map(|a| (0..nf).map(|j| sweep.motor_torque(&inputs, a, j)).collect()).collect(),
+        arm_angles: (0..na)
+            .map(|a| (0..=nf).map(|j| pair(j, 4 * a)).collect())
+            .collect(),
+        arm_rates: (0..na)
+            .map(|a| (0..=nf).map(|j| pair(j, 4 * a + 2)).collect())
+            .collect(),
+        motor_torques: (0..na)
+            .map(|a| (0..nf).map(|j| sweep.motor_torque(&inputs, a, j)).collect())
+            .collect(),
         end_effectors: (0..na)
             .map(|a| {
                 let p = sweep.arm_positions(a);

@@ -31,22 +31,34 @@ fn check_fd(
     rng: &mut Rng,
 ) {
     let scale = analytic.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-    assert!(scale > 0.0, "{what}: analytic derivative is identically zero");
-    let coords: Vec<usize> =
-        if count >= x.len() { (0..x.len()).collect() } else { (0..count).map(|_| rng.index(x.len())).collect() };
+    assert!(
+        scale > 0.0,
+        "{what}: analytic derivative is identically zero"
+    );
+    let coords: Vec<usize> = if count >= x.len() {
+        (0..x.len()).collect()
+    } else {
+        (0..count).map(|_| rng.index(x.len())).collect()
+    };
     let mut worst = 0.0f64;
     for i in coords {
         let num = fd(f, x, i, eps);
         let err = (num - analytic[i]).abs() / scale;
         worst = worst.max(err);
-        assert!(err <= 1e-6, "{what}[{i}]: analytic {} vs finite difference {num} (relative {err:e})", analytic[i]);
+        assert!(
+            err <= 1e-6,
+            "{what}[{i}]: analytic {} vs finite difference {num} (relative {err:e})",
+            analytic[i]
+        );
     }
     eprintln!("{what}: worst relative error {worst:e}");
 }
 
 /// A random interaction sequence around `centre` with amplitude `amp`.
 fn random_seq(problem: &Problem, rng: &mut Rng, centre: [f64; 2], amp: f64) -> Vec<f64> {
-    (0..problem.samples()).flat_map(|_| [centre[0] + amp * rng.sym(), centre[1] + amp * rng.sym()]).collect()
+    (0..problem.samples())
+        .flat_map(|_| [centre[0] + amp * rng.sym(), centre[1] + amp * rng.sym()])
+        .collect()
 }
 
 fn coupled_gradient_matches_fd(name: &str, seed: u64) {
@@ -57,7 +69,15 @@ fn coupled_gradient_matches_fd(name: &str, seed: u64) {
     ocp.gradient(&tau);
     let g = ocp.sweep().gradient().to_vec();
     let mut f = |t: &[f64]| ocp.cost(t).total();
-    check_fd(&format!("{name} dJ/dtau"), &g, &tau, &mut f, 1e-6, 60, &mut rng);
+    check_fd(
+        &format!("{name} dJ/dtau"),
+        &g,
+        &tau,
+        &mut f,
+        1e-6,
+        60,
+        &mut rng,
+    );
 }
 
 #[test]
@@ -83,7 +103,13 @@ fn arm_alone_gradient_and_price_match_fd() {
         let arm = rng.index(p.arm_count());
         let tau_all = torques(&p, &mut rng, 0.5);
         let tau = tau_all[arm * 2 * p.intervals..(arm + 1) * 2 * p.intervals].to_vec();
-        let mut ocp = Ocp::new(&p, Cluster { arms: vec![arm], object: false });
+        let mut ocp = Ocp::new(
+            &p,
+            Cluster {
+                arms: vec![arm],
+                object: false,
+            },
+        );
         let exo = Exogenous {
             position: random_seq(&p, &mut rng, p.object.r0, 0.02),
             arm_price: random_seq(&p, &mut rng, [0.0, 0.0], 1.0),
@@ -95,13 +121,38 @@ fn arm_alone_gradient_and_price_match_fd() {
         let g = ocp.sweep().gradient().to_vec();
         let dz = ocp.sweep().input_sensitivity(0).to_vec();
         let mut f = |t: &[f64]| ocp.cost(t).total();
-        check_fd(&format!("{name} arm {arm} dL/dtau"), &g, &tau, &mut f, 1e-6, 100, &mut rng);
-        let mut local = Ocp::new(&p, Cluster { arms: vec![arm], object: false });
+        check_fd(
+            &format!("{name} arm {arm} dL/dtau"),
+            &g,
+            &tau,
+            &mut f,
+            1e-6,
+            100,
+            &mut rng,
+        );
+        let mut local = Ocp::new(
+            &p,
+            Cluster {
+                arms: vec![arm],
+                object: false,
+            },
+        );
         let mut f = |z: &[f64]| {
-            local.exogenous = Exogenous { position: z.to_vec(), ..exo.clone() };
+            local.exogenous = Exogenous {
+                position: z.to_vec(),
+                ..exo.clone()
+            };
             local.cost(&tau).total()
         };
-        check_fd(&format!("{name} arm {arm} dL/dz"), &dz, &exo.position, &mut f, 1e-7, 80, &mut rng);
+        check_fd(
+            &format!("{name} arm {arm} dL/dz"),
+            &dz,
+            &exo.position,
+            &mut f,
+            1e-7,
+            80,
+            &mut rng,
+        );
         // Sample 4Nf carries no dynamics: its sensitivity is zero.
         let last = dz.len() - 2;
         assert_eq!(&dz[last..], &[0.0, 0.0]);
@@ -112,7 +163,13 @@ fn arm_alone_gradient_and_price_match_fd() {
 fn object_alone_price_matches_fd() {
     let p = problem("ring-4");
     let mut rng = Rng(21);
-    let mut ocp = Ocp::new(&p, Cluster { arms: vec![], object: true });
+    let mut ocp = Ocp::new(
+        &p,
+        Cluster {
+            arms: vec![],
+            object: true,
+        },
+    );
     let total = 400.0 * p.object.r0[0];
     let exo = Exogenous {
         force: random_seq(&p, &mut rng, [total, p.object.mass * 9.81], 2.0),
@@ -123,9 +180,18 @@ fn object_alone_price_matches_fd() {
     ocp.check(&[]).unwrap();
     ocp.gradient(&[]);
     let da = ocp.sweep().anchor_sensitivity().to_vec();
-    let mut local = Ocp::new(&p, Cluster { arms: vec![], object: true });
+    let mut local = Ocp::new(
+        &p,
+        Cluster {
+            arms: vec![],
+            object: true,
+        },
+    );
     let mut f = |a: &[f64]| {
-        local.exogenous = Exogenous { force: a.to_vec(), ..exo.clone() };
+        local.exogenous = Exogenous {
+            force: a.to_vec(),
+            ..exo.clone()
+        };
         local.cost(&[]).total()
     };
     check_fd("object dL/dA", &da, &exo.force, &mut f, 1e-5, 120, &mut rng);
@@ -138,10 +204,21 @@ fn object_aware_gradient_and_anchor_match_fd() {
     let arm = 2;
     let tau_all = torques(&p, &mut rng, 0.5);
     let tau = tau_all[arm * 2 * p.intervals..(arm + 1) * 2 * p.intervals].to_vec();
-    let mut ocp = Ocp::new(&p, Cluster { arms: vec![arm], object: true });
+    let mut ocp = Ocp::new(
+        &p,
+        Cluster {
+            arms: vec![arm],
+            object: true,
+        },
+    );
     let kbar = 300.0;
     let exo = Exogenous {
-        force: random_seq(&p, &mut rng, [kbar * p.object.r0[0], kbar * p.object.r0[1] + 1.8], 1.0),
+        force: random_seq(
+            &p,
+            &mut rng,
+            [kbar * p.object.r0[0], kbar * p.object.r0[1] + 1.8],
+            1.0,
+        ),
         object_price: random_seq(&p, &mut rng, [0.0, 0.0], 1.0),
         ..Exogenous::default()
     };
@@ -150,13 +227,38 @@ fn object_aware_gradient_and_anchor_match_fd() {
     let g = ocp.sweep().gradient().to_vec();
     let da = ocp.sweep().anchor_sensitivity().to_vec();
     let mut f = |t: &[f64]| ocp.cost(t).total();
-    check_fd("object-aware dL/dtau", &g, &tau, &mut f, 1e-6, 100, &mut rng);
-    let mut local = Ocp::new(&p, Cluster { arms: vec![arm], object: true });
+    check_fd(
+        "object-aware dL/dtau",
+        &g,
+        &tau,
+        &mut f,
+        1e-6,
+        100,
+        &mut rng,
+    );
+    let mut local = Ocp::new(
+        &p,
+        Cluster {
+            arms: vec![arm],
+            object: true,
+        },
+    );
     let mut f = |a: &[f64]| {
-        local.exogenous = Exogenous { force: a.to_vec(), ..exo.clone() };
+        local.exogenous = Exogenous {
+            force: a.to_vec(),
+            ..exo.clone()
+        };
         local.cost(&tau).total()
     };
-    check_fd("object-aware dL/dA", &da, &exo.force, &mut f, 1e-5, 80, &mut rng);
+    check_fd(
+        "object-aware dL/dA",
+        &da,
+        &exo.force,
+        &mut f,
+        1e-5,
+        80,
+        &mut rng,
+    );
 }
 
 #[test]
@@ -206,14 +308,19 @@ fn decomposition_reproduces_coupled_model() {
         let samples = p.samples();
         let arm_pos: Vec<Vec<f64>> = (0..na).map(|a| sw.arm_positions(a).to_vec()).collect();
         // beta_i = -dJ/dz_i ; beta_oi = -K_i dJ/dA.
-        let beta: Vec<Vec<f64>> = (0..na).map(|a| sw.input_sensitivity(a).iter().map(|v| -v).collect()).collect();
+        let beta: Vec<Vec<f64>> = (0..na)
+            .map(|a| sw.input_sensitivity(a).iter().map(|v| -v).collect())
+            .collect();
         let beta_o: Vec<Vec<f64>> = (0..na)
             .map(|a| {
                 let k = p.arms[a].stiffness;
                 (0..samples)
                     .flat_map(|n| {
                         let s = [anchor_bar[2 * n], anchor_bar[2 * n + 1]];
-                        [-(k[0][0] * s[0] + k[0][1] * s[1]), -(k[1][0] * s[0] + k[1][1] * s[1])]
+                        [
+                            -(k[0][0] * s[0] + k[0][1] * s[1]),
+                            -(k[1][0] * s[0] + k[1][1] * s[1]),
+                        ]
                     })
                     .collect()
             })
@@ -233,38 +340,102 @@ fn decomposition_reproduces_coupled_model() {
                 .collect()
         };
         let sum_beta = |skip: Option<usize>| -> Vec<f64> {
-            (0..2 * samples).map(|i| (0..na).filter(|&a| Some(a) != skip).map(|a| beta[a][i]).sum()).collect()
+            (0..2 * samples)
+                .map(|i| {
+                    (0..na)
+                        .filter(|&a| Some(a) != skip)
+                        .map(|a| beta[a][i])
+                        .sum()
+                })
+                .collect()
         };
         // Object alone.
-        let mut obj = Ocp::new(&p, Cluster { arms: vec![], object: true });
-        obj.exogenous = Exogenous { force: kz(None), object_price: sum_beta(None), ..Default::default() };
+        let mut obj = Ocp::new(
+            &p,
+            Cluster {
+                arms: vec![],
+                object: true,
+            },
+        );
+        obj.exogenous = Exogenous {
+            force: kz(None),
+            object_price: sum_beta(None),
+            ..Default::default()
+        };
         obj.gradient(&[]);
-        assert!(rel_err(obj.sweep().object_positions(), &r, 1.0) <= 1e-12, "{name}: object trajectory");
-        assert!(rel_err(obj.sweep().anchor_sensitivity(), &anchor_bar, 1e-12) <= 1e-11, "{name}: object prices");
+        assert!(
+            rel_err(obj.sweep().object_positions(), &r, 1.0) <= 1e-12,
+            "{name}: object trajectory"
+        );
+        assert!(
+            rel_err(obj.sweep().anchor_sensitivity(), &anchor_bar, 1e-12) <= 1e-11,
+            "{name}: object prices"
+        );
         for a in 0..na {
             let tau_a = &tau[a * two_n..(a + 1) * two_n];
             let g_a = &grad[a * two_n..(a + 1) * two_n];
             // Price-only arm.
-            let mut arm = Ocp::new(&p, Cluster { arms: vec![a], object: false });
-            arm.exogenous = Exogenous { position: r.clone(), arm_price: beta_o[a].clone(), ..Default::default() };
+            let mut arm = Ocp::new(
+                &p,
+                Cluster {
+                    arms: vec![a],
+                    object: false,
+                },
+            );
+            arm.exogenous = Exogenous {
+                position: r.clone(),
+                arm_price: beta_o[a].clone(),
+                ..Default::default()
+            };
             arm.gradient(tau_a);
-            assert!(rel_err(arm.sweep().arm_positions(0), &arm_pos[a], 1.0) <= 1e-12, "{name}: arm {a} positions");
-            assert!(rel_err(arm.sweep().gradient(), g_a, 1e-12) <= 1e-10, "{name}: arm {a} gradient");
             assert!(
-                rel_err(arm.sweep().input_sensitivity(0), &beta[a].iter().map(|v| -v).collect::<Vec<_>>(), 1e-12)
-                    <= 1e-10,
+                rel_err(arm.sweep().arm_positions(0), &arm_pos[a], 1.0) <= 1e-12,
+                "{name}: arm {a} positions"
+            );
+            assert!(
+                rel_err(arm.sweep().gradient(), g_a, 1e-12) <= 1e-10,
+                "{name}: arm {a} gradient"
+            );
+            assert!(
+                rel_err(
+                    arm.sweep().input_sensitivity(0),
+                    &beta[a].iter().map(|v| -v).collect::<Vec<_>>(),
+                    1e-12
+                ) <= 1e-10,
                 "{name}: arm {a} price"
             );
             // Object-aware arm.
-            let mut aware = Ocp::new(&p, Cluster { arms: vec![a], object: true });
-            aware.exogenous = Exogenous { force: kz(Some(a)), object_price: sum_beta(Some(a)), ..Default::default() };
+            let mut aware = Ocp::new(
+                &p,
+                Cluster {
+                    arms: vec![a],
+                    object: true,
+                },
+            );
+            aware.exogenous = Exogenous {
+                force: kz(Some(a)),
+                object_price: sum_beta(Some(a)),
+                ..Default::default()
+            };
             aware.gradient(tau_a);
-            assert!(rel_err(aware.sweep().arm_positions(0), &arm_pos[a], 1.0) <= 1e-12, "{name}: aware {a} positions");
-            assert!(rel_err(aware.sweep().object_positions(), &r, 1.0) <= 1e-12, "{name}: aware {a} object copy");
-            assert!(rel_err(aware.sweep().gradient(), g_a, 1e-12) <= 1e-10, "{name}: aware {a} gradient");
             assert!(
-                rel_err(aware.sweep().input_sensitivity(0), &beta[a].iter().map(|v| -v).collect::<Vec<_>>(), 1e-12)
-                    <= 1e-10,
+                rel_err(aware.sweep().arm_positions(0), &arm_pos[a], 1.0) <= 1e-12,
+                "{name}: aware {a} positions"
+            );
+            assert!(
+                rel_err(aware.sweep().object_positions(), &r, 1.0) <= 1e-12,
+                "{name}: aware {a} object copy"
+            );
+            assert!(
+                rel_err(aware.sweep().gradient(), g_a, 1e-12) <= 1e-10,
+                "{name}: aware {a} gradient"
+            );
+            assert!(
+                rel_err(
+                    aware.sweep().input_sensitivity(0),
+                    &beta[a].iter().map(|v| -v).collect::<Vec<_>>(),
+                    1e-12
+                ) <= 1e-10,
                 "{name}: aware {a} price"
             );
         }

@@ -18,29 +18,63 @@ fn object_on_fixed_springs_follows_the_rk4_propagator() {
     let k = p.object.total_stiffness;
     let (m, g, mu) = (p.object.mass, p.object.gravity, p.object.friction);
     let anchor = [0.01, -0.02];
-    let a = [k[0][0] * anchor[0] + k[0][1] * anchor[1], k[1][0] * anchor[0] + k[1][1] * anchor[1]];
-    let mut ocp = Ocp::new(&p, Cluster { arms: vec![], object: true });
-    ocp.exogenous = Exogenous { force: (0..p.samples()).flat_map(|_| a).collect(), ..Default::default() };
+    let a = [
+        k[0][0] * anchor[0] + k[0][1] * anchor[1],
+        k[1][0] * anchor[0] + k[1][1] * anchor[1],
+    ];
+    let mut ocp = Ocp::new(
+        &p,
+        Cluster {
+            arms: vec![],
+            object: true,
+        },
+    );
+    ocp.exogenous = Exogenous {
+        force: (0..p.samples()).flat_map(|_| a).collect(),
+        ..Default::default()
+    };
     ocp.cost(&[]);
     let r = ocp.sweep().object_positions().to_vec();
     // x = (r, v): r' = v, v' = (A - K r - mu v)/m - g e_y.
     let f = Matrix4::new(
-        0.0, 0.0, 1.0, 0.0, //
-        0.0, 0.0, 0.0, 1.0, //
-        -k[0][0] / m, -k[0][1] / m, -mu / m, 0.0, //
-        -k[1][0] / m, -k[1][1] / m, 0.0, -mu / m,
+        0.0,
+        0.0,
+        1.0,
+        0.0, //
+        0.0,
+        0.0,
+        0.0,
+        1.0, //
+        -k[0][0] / m,
+        -k[0][1] / m,
+        -mu / m,
+        0.0, //
+        -k[1][0] / m,
+        -k[1][1] / m,
+        0.0,
+        -mu / m,
     );
     let b = Vector4::new(0.0, 0.0, a[0] / m, a[1] / m - g);
     let xe = -f.try_inverse().unwrap() * b;
     let hf = f * p.step;
     let hf2 = hf * hf;
     let t = Matrix4::identity() + hf + hf2 / 2.0 + hf2 * hf / 6.0 + hf2 * hf2 / 24.0;
-    let mut x = Vector4::new(p.object.r0[0], p.object.r0[1], p.object.v0[0], p.object.v0[1]);
+    let mut x = Vector4::new(
+        p.object.r0[0],
+        p.object.r0[1],
+        p.object.v0[0],
+        p.object.v0[1],
+    );
     let mut worst = 0.0f64;
     for j in 0..=p.fine_steps() {
         let n = 4 * j;
-        worst = worst.max((r[2 * n] - x[0]).abs()).max((r[2 * n + 1] - x[1]).abs());
+        worst = worst
+            .max((r[2 * n] - x[0]).abs())
+            .max((r[2 * n + 1] - x[1]).abs());
         x = xe + t * (x - xe);
     }
-    assert!(worst <= 1e-14, "RK4 grid positions differ from the closed-form propagator by {worst:e}");
+    assert!(
+        worst <= 1e-14,
+        "RK4 grid positions differ from the closed-form propagator by {worst:e}"
+    );
 }

@@ -17,14 +17,18 @@ fn energy<T: Real>(arms: &[ArmModel], object: &ObjectModel, x: &[T]) -> T {
     let na = arms.len();
     let r = [x[4 * na], x[4 * na + 1]];
     let v = [x[4 * na + 2], x[4 * na + 3]];
-    let mut e = (v[0] * v[0] + v[1] * v[1]) * (0.5 * object.mass) + r[1] * (object.mass * object.gravity);
+    let mut e =
+        (v[0] * v[0] + v[1] * v[1]) * (0.5 * object.mass) + r[1] * (object.mass * object.gravity);
     for (a, arm) in arms.iter().enumerate() {
         let xa = [x[4 * a], x[4 * a + 1], x[4 * a + 2], x[4 * a + 3]];
         e += arm.energy(&xa);
         let p = arm.position([xa[0], xa[1]]);
         let d = [r[0] - p[0], r[1] - p[1]];
         let k = arm.stiffness;
-        let kd = [d[0] * k[0][0] + d[1] * k[0][1], d[0] * k[1][0] + d[1] * k[1][1]];
+        let kd = [
+            d[0] * k[0][0] + d[1] * k[0][1],
+            d[0] * k[1][0] + d[1] * k[1][1],
+        ];
         e += (d[0] * kd[0] + d[1] * kd[1]) * 0.5;
     }
     e
@@ -71,10 +75,20 @@ fn energy_rate(arms: &[ArmModel], object: &ObjectModel, x: &[f64], f: &[f64]) ->
 fn random_state(problem: &Problem, rng: &mut Rng) -> Vec<f64> {
     let mut x = Vec::new();
     for arm in &problem.arms {
-        x.extend([arm.q0[0] + 0.6 * rng.sym(), arm.q0[1] + 0.6 * rng.sym(), 4.0 * rng.sym(), 4.0 * rng.sym()]);
+        x.extend([
+            arm.q0[0] + 0.6 * rng.sym(),
+            arm.q0[1] + 0.6 * rng.sym(),
+            4.0 * rng.sym(),
+            4.0 * rng.sym(),
+        ]);
     }
     let r0 = problem.object.r0;
-    x.extend([r0[0] + 0.05 * rng.sym(), r0[1] + 0.05 * rng.sym(), 2.0 * rng.sym(), 2.0 * rng.sym()]);
+    x.extend([
+        r0[0] + 0.05 * rng.sym(),
+        r0[1] + 0.05 * rng.sym(),
+        2.0 * rng.sym(),
+        2.0 * rng.sym(),
+    ]);
     x
 }
 
@@ -101,7 +115,10 @@ fn energy_is_conserved_without_torque() {
             let (rate, scale) = energy_rate(&p.arms, &p.object, &x, &f);
             let rel = rate.abs() / scale;
             worst = worst.max(rel);
-            assert!(rel <= 1e-12, "{name}: dE/dt = {rate:e} (relative {rel:e}) at {x:?}");
+            assert!(
+                rel <= 1e-12,
+                "{name}: dE/dt = {rate:e} (relative {rel:e}) at {x:?}"
+            );
         }
         eprintln!("{name}: worst relative dE/dt {worst:e}");
     }
@@ -118,7 +135,9 @@ fn energy_rate_is_motor_power_minus_friction() {
     let p = Problem::new(&s);
     for _ in 0..300 {
         let x = random_state(&p, &mut rng);
-        let tau: Vec<[f64; 2]> = (0..p.arm_count()).map(|_| [5.0 * rng.sym(), 5.0 * rng.sym()]).collect();
+        let tau: Vec<[f64; 2]> = (0..p.arm_count())
+            .map(|_| [5.0 * rng.sym(), 5.0 * rng.sym()])
+            .collect();
         let f = dynamics(&p.arms, &p.object, &x, &tau);
         let (rate, scale) = energy_rate(&p.arms, &p.object, &x, &f);
         let mut expected = 0.0;
@@ -131,6 +150,9 @@ fn energy_rate_is_motor_power_minus_friction() {
         let v = [x[4 * na + 2], x[4 * na + 3]];
         expected -= p.object.friction * (v[0] * v[0] + v[1] * v[1]);
         let rel = (rate - expected).abs() / scale.max(expected.abs());
-        assert!(rel <= 1e-12, "dE/dt = {rate} but power - losses = {expected} (relative {rel:e})");
+        assert!(
+            rel <= 1e-12,
+            "dE/dt = {rate} but power - losses = {expected} (relative {rel:e})"
+        );
     }
 }

@@ -12,25 +12,38 @@ use subsystem_node::sweep::Cluster;
 
 /// Consistent predictions of the coupled model at the initial guess, for `subsystem`.
 fn predictions(p: &Problem, subsystem: Subsystem, kind: LocalKind) -> (Vec<f64>, Vec<f64>) {
-    let guess: Vec<f64> = p.scenario.initial_guess().iter().flat_map(|g| (0..p.intervals).flat_map(move |_| *g)).collect();
+    let guess: Vec<f64> = p
+        .scenario
+        .initial_guess()
+        .iter()
+        .flat_map(|g| (0..p.intervals).flat_map(move |_| *g))
+        .collect();
     let mut c = Ocp::new(p, Cluster::coupled(p));
     c.gradient(&guess);
     let sw = c.sweep();
     let na = p.arm_count();
     let seq = 2 * p.samples();
-    let beta: Vec<Vec<f64>> = (0..na).map(|a| sw.input_sensitivity(a).iter().map(|v| -v).collect()).collect();
+    let beta: Vec<Vec<f64>> = (0..na)
+        .map(|a| sw.input_sensitivity(a).iter().map(|v| -v).collect())
+        .collect();
     match (subsystem, kind) {
         (Subsystem::Arm(i), LocalKind::ObjectAware) => {
             let kbar = subsystem_node::local::stiffness_without(p, Some(i));
             let det = kbar[0][0] * kbar[1][1] - kbar[0][1] * kbar[1][0];
-            let inv = [[kbar[1][1] / det, -kbar[0][1] / det], [-kbar[1][0] / det, kbar[0][0] / det]];
+            let inv = [
+                [kbar[1][1] / det, -kbar[0][1] / det],
+                [-kbar[1][0] / det, kbar[0][0] / det],
+            ];
             let mut zb = vec![0.0; seq];
             let mut bs = vec![0.0; seq];
             for j in (0..na).filter(|&j| j != i) {
                 let k = p.arms[j].stiffness;
                 let z = sw.arm_positions(j);
                 for n in 0..p.samples() {
-                    let f = [k[0][0] * z[2 * n] + k[0][1] * z[2 * n + 1], k[1][0] * z[2 * n] + k[1][1] * z[2 * n + 1]];
+                    let f = [
+                        k[0][0] * z[2 * n] + k[0][1] * z[2 * n + 1],
+                        k[1][0] * z[2 * n] + k[1][1] * z[2 * n + 1],
+                    ];
                     zb[2 * n] += inv[0][0] * f[0] + inv[0][1] * f[1];
                     zb[2 * n + 1] += inv[1][0] * f[0] + inv[1][1] * f[1];
                 }
@@ -42,7 +55,16 @@ fn predictions(p: &Problem, subsystem: Subsystem, kind: LocalKind) -> (Vec<f64>,
         }
         (Subsystem::Arm(i), LocalKind::PriceOnly) => {
             let k = p.arms[i].stiffness;
-            let beta_o = sw.anchor_sensitivity().chunks_exact(2).flat_map(|s| [-(k[0][0] * s[0] + k[0][1] * s[1]), -(k[1][0] * s[0] + k[1][1] * s[1])]).collect();
+            let beta_o = sw
+                .anchor_sensitivity()
+                .chunks_exact(2)
+                .flat_map(|s| {
+                    [
+                        -(k[0][0] * s[0] + k[0][1] * s[1]),
+                        -(k[1][0] * s[0] + k[1][1] * s[1]),
+                    ]
+                })
+                .collect();
             (sw.object_positions().to_vec(), beta_o)
         }
         (Subsystem::Object, _) => {
@@ -55,7 +77,10 @@ fn predictions(p: &Problem, subsystem: Subsystem, kind: LocalKind) -> (Vec<f64>,
                     a[2 * n + 1] += k[1][0] * z[2 * n] + k[1][1] * z[2 * n + 1];
                 }
             }
-            (a, (0..seq).map(|i| beta.iter().map(|b| b[i]).sum()).collect())
+            (
+                a,
+                (0..seq).map(|i| beta.iter().map(|b| b[i]).sum()).collect(),
+            )
         }
     }
 }
@@ -69,7 +94,10 @@ fn check(name: &str, subsystem: Subsystem, kind: LocalKind, seed: u64) {
     let mut local = LocalProblem::new(&p, subsystem, kind, options).unwrap();
     local.respond(&first, &second).unwrap();
     let d1: Vec<f64> = first.iter().map(|_| 1e-3 * rng.sym()).collect();
-    let d2: Vec<f64> = second.iter().map(|v| 1e-2 * rng.sym() * v.abs().max(1.0)).collect();
+    let d2: Vec<f64> = second
+        .iter()
+        .map(|v| 1e-2 * rng.sym() * v.abs().max(1.0))
+        .collect();
     let t = local.tangent(&d1, &d2).unwrap();
     let solution = local.torques().to_vec();
     let eps = 1e-4;
@@ -90,11 +118,22 @@ fn check(name: &str, subsystem: Subsystem, kind: LocalKind, seed: u64) {
         if tangent.is_empty() {
             continue;
         }
-        let fd: Vec<f64> = a.iter().zip(b).map(|(x, y)| (x - y) / (2.0 * eps)).collect();
+        let fd: Vec<f64> = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - y) / (2.0 * eps))
+            .collect();
         let scale = fd.iter().fold(1e-12f64, |m, v| m.max(v.abs()));
-        let err = tangent.iter().zip(&fd).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale;
+        let err = tangent
+            .iter()
+            .zip(&fd)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+            / scale;
         eprintln!("{name} {subsystem} {kind:?} {what}: relative error {err:e} (scale {scale:e})");
-        assert!(err <= 1e-5, "{name} {subsystem} {kind:?} tangent of {what}: relative error {err:e}");
+        assert!(
+            err <= 1e-5,
+            "{name} {subsystem} {kind:?} tangent of {what}: relative error {err:e}"
+        );
     }
 }
 

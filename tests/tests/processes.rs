@@ -14,7 +14,11 @@ const LONG: Duration = Duration::from_secs(120);
 
 fn launch(fx: &mut Fixture, name: &str, args: &[&str], out: &std::path::Path) -> usize {
     let mut c = Command::new(bin("launch"));
-    c.arg("run").args(args).arg("--out").arg(out).env("RUST_LOG", "info");
+    c.arg("run")
+        .args(args)
+        .arg("--out")
+        .arg(out)
+        .env("RUST_LOG", "info");
     fx.spawn(name, c)
 }
 
@@ -24,7 +28,12 @@ fn torques(v: &Value) -> Vec<f64> {
         .expect("torques")
         .iter()
         .flat_map(|arm| arm.as_array().expect("arm").iter())
-        .flat_map(|pair| pair.as_array().expect("pair").iter().map(|x| x.as_f64().expect("number")))
+        .flat_map(|pair| {
+            pair.as_array()
+                .expect("pair")
+                .iter()
+                .map(|x| x.as_f64().expect("number"))
+        })
         .collect()
 }
 
@@ -36,25 +45,40 @@ fn relative(a: f64, b: f64) -> f64 {
 /// own process, all gone now.
 fn check_processes(r: &Value, expected_nodes: &[(&str, Option<u32>)]) {
     let procs = r["processes"].as_array().expect("processes");
-    let names: Vec<&str> = procs.iter().map(|p| p["name"].as_str().expect("name")).collect();
+    let names: Vec<&str> = procs
+        .iter()
+        .map(|p| p["name"].as_str().expect("name"))
+        .collect();
     let mut want = vec!["coordinator"];
     want.extend(expected_nodes.iter().map(|(n, _)| *n));
     assert_eq!(names, want, "process names");
-    let pids: Vec<u32> = procs.iter().map(|p| p["pid"].as_u64().expect("pid") as u32).collect();
+    let pids: Vec<u32> = procs
+        .iter()
+        .map(|p| p["pid"].as_u64().expect("pid") as u32)
+        .collect();
     for (i, a) in pids.iter().enumerate() {
-        assert!(pids[..i].iter().all(|b| b != a), "pids are distinct: {pids:?}");
+        assert!(
+            pids[..i].iter().all(|b| b != a),
+            "pids are distinct: {pids:?}"
+        );
         assert_ne!(*a, std::process::id());
     }
     for ((_, pid), got) in expected_nodes.iter().zip(&pids[1..]) {
         if let Some(pid) = pid {
-            assert_eq!(pid, got, "a node's pid in result.json is the process we started");
+            assert_eq!(
+                pid, got,
+                "a node's pid in result.json is the process we started"
+            );
         }
     }
     let deadline = Instant::now() + Duration::from_secs(5);
     while pids.iter().any(|p| alive(*p)) && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));
     }
-    assert!(pids.iter().all(|p| !alive(*p)), "no process of the run is left: {pids:?}");
+    assert!(
+        pids.iter().all(|p| !alive(*p)),
+        "no process of the run is left: {pids:?}"
+    );
 }
 
 #[test]
@@ -64,7 +88,12 @@ fn launch_runs_dual_arm_as_processes_and_agrees_with_in_process() {
     let ipc = launch(&mut fx, "launch-ipc", &["dual-arm"], &a);
     let status = fx.proc(ipc).wait_timeout(LONG).expect("launch finishes");
     assert_eq!(status.code(), Some(0), "launch (iceoryx2) converges");
-    let inproc = launch(&mut fx, "launch-in-process", &["dual-arm", "--transport", "in-process"], &b);
+    let inproc = launch(
+        &mut fx,
+        "launch-in-process",
+        &["dual-arm", "--transport", "in-process"],
+        &b,
+    );
     let status = fx.proc(inproc).wait_timeout(LONG).expect("launch finishes");
     assert_eq!(status.code(), Some(0), "launch (in-process) converges");
 
@@ -72,12 +101,19 @@ fn launch_runs_dual_arm_as_processes_and_agrees_with_in_process() {
     assert_eq!(r["converged"], Value::Bool(true));
     check_processes(&r, &NODES.map(|n| (n, None)));
     let (j, k) = (r["cost"].as_f64().unwrap(), q["cost"].as_f64().unwrap());
-    assert!(relative(j, k) <= 1e-9, "J over iceoryx2 {j} vs in-process {k}");
+    assert!(
+        relative(j, k) <= 1e-9,
+        "J over iceoryx2 {j} vs in-process {k}"
+    );
     assert!(r["centralized_cost"].as_f64().is_some());
     assert_eq!(r["iterations"], q["iterations"]);
     let (t, u) = (torques(&r), torques(&q));
     assert_eq!(t.len(), u.len());
-    let worst = t.iter().zip(&u).map(|(x, y)| relative(*x, *y)).fold(0.0, f64::max);
+    let worst = t
+        .iter()
+        .zip(&u)
+        .map(|(x, y)| relative(*x, *y))
+        .fold(0.0, f64::max);
     assert!(worst <= 1e-9, "torques differ by {worst:e} (relative)");
     for key in ["method", "history", "wall_seconds", "centralized_cost"] {
         assert!(!r[key].is_null(), "result.json has {key}");
@@ -101,9 +137,18 @@ fn two_concurrent_runs_both_finish() {
     }
     let (r, q) = (result(&a), result(&b));
     let (j, k) = (r["cost"].as_f64().unwrap(), q["cost"].as_f64().unwrap());
-    assert!(relative(j, k) <= 1e-12, "the same problem gives the same J: {j} vs {k}");
-    let runs = [logged_run(&fx.proc(first).output()), logged_run(&fx.proc(second).output())];
-    assert!(runs[0].is_some() && runs[0] != runs[1], "two distinct run ids: {runs:?}");
+    assert!(
+        relative(j, k) <= 1e-12,
+        "the same problem gives the same J: {j} vs {k}"
+    );
+    let runs = [
+        logged_run(&fx.proc(first).output()),
+        logged_run(&fx.proc(second).output()),
+    ];
+    assert!(
+        runs[0].is_some() && runs[0] != runs[1],
+        "two distinct run ids: {runs:?}"
+    );
     check_processes(&r, &NODES.map(|n| (n, None)));
     check_processes(&q, &NODES.map(|n| (n, None)));
 }
@@ -125,13 +170,23 @@ fn by_hand(nodes_first: bool) {
         nodes.extend(NODES.map(|n| fx.node(&run, n)));
         c
     };
-    let status = fx.proc(coordinator).wait_timeout(LONG).expect("coordinator finishes");
+    let status = fx
+        .proc(coordinator)
+        .wait_timeout(LONG)
+        .expect("coordinator finishes");
     assert_eq!(status.code(), Some(0), "coordinator converges");
     for &n in &nodes {
-        let s = fx.proc(n).wait_timeout(Duration::from_secs(10)).expect("node exits after Shutdown");
+        let s = fx
+            .proc(n)
+            .wait_timeout(Duration::from_secs(10))
+            .expect("node exits after Shutdown");
         assert!(s.success(), "node exits cleanly");
     }
-    let pids: Vec<(&str, Option<u32>)> = NODES.iter().zip(&nodes).map(|(n, &i)| (*n, Some(fx.proc(i).pid()))).collect();
+    let pids: Vec<(&str, Option<u32>)> = NODES
+        .iter()
+        .zip(&nodes)
+        .map(|(n, &i)| (*n, Some(fx.proc(i).pid())))
+        .collect();
     let r = result(&out);
     assert_eq!(r["converged"], Value::Bool(true));
     check_processes(&r, &pids);
@@ -159,20 +214,36 @@ fn a_killed_node_fails_the_coordinator_quickly() {
     let coordinator = fx.coordinator(&run, &["dual-arm", "--method", "relaxation"], &out);
     let nodes: Vec<usize> = NODES.iter().map(|n| fx.node(&run, n)).collect();
     assert!(
-        fx.proc(coordinator).wait_for_line("coordination iteration", Duration::from_secs(60)),
+        fx.proc(coordinator)
+            .wait_for_line("coordination iteration", Duration::from_secs(60)),
         "the coordinator logs a first iteration"
     );
     fx.proc(nodes[0]).kill();
     let killed = Instant::now();
-    let status = fx.proc(coordinator).wait_timeout(Duration::from_secs(10)).expect("coordinator stops");
+    let status = fx
+        .proc(coordinator)
+        .wait_timeout(Duration::from_secs(10))
+        .expect("coordinator stops");
     let took = killed.elapsed();
     assert_eq!(status.code(), Some(1), "the coordinator fails");
-    assert!(took < Duration::from_secs(5), "it noticed within a few seconds ({took:?})");
+    assert!(
+        took < Duration::from_secs(5),
+        "it noticed within a few seconds ({took:?})"
+    );
     let out_text = fx.proc(coordinator).output();
-    let error = out_text.lines().find(|l| l.contains("coordinator: error:")).expect("an error line");
-    assert!(error.contains("arm-1"), "the error names the dead subsystem: {error}");
+    let error = out_text
+        .lines()
+        .find(|l| l.contains("coordinator: error:"))
+        .expect("an error line");
+    assert!(
+        error.contains("arm-1"),
+        "the error names the dead subsystem: {error}"
+    );
     for &n in &nodes[1..] {
-        let s = fx.proc(n).wait_timeout(Duration::from_secs(10)).expect("the other nodes exit");
+        let s = fx
+            .proc(n)
+            .wait_timeout(Duration::from_secs(10))
+            .expect("the other nodes exit");
         assert!(s.success(), "the other nodes were shut down cleanly");
     }
     for &i in &[coordinator, nodes[1], nodes[2]] {
@@ -188,12 +259,22 @@ fn a_lone_node_waits_without_burning_cpu() {
     let node = fx.node(&run, "arm-1");
     std::thread::sleep(Duration::from_millis(300));
     let pid = fx.proc(node).pid();
-    assert!(fx.proc(node).running(), "the node waits for its coordinator");
+    assert!(
+        fx.proc(node).running(),
+        "the node waits for its coordinator"
+    );
     let (c0, t0) = (cpu_seconds(pid), Instant::now());
     std::thread::sleep(Duration::from_secs(3));
     let (c1, wall) = (cpu_seconds(pid), t0.elapsed().as_secs_f64());
     assert!(fx.proc(node).running(), "still waiting");
     let share = (c1 - c0) / wall;
-    assert!(share < 0.10, "a waiting node uses {:.1}% of a core", 100.0 * share);
-    eprintln!("lone node CPU: {:.2}% of a core over {wall:.1} s", 100.0 * share);
+    assert!(
+        share < 0.10,
+        "a waiting node uses {:.1}% of a core",
+        100.0 * share
+    );
+    eprintln!(
+        "lone node CPU: {:.2}% of a core over {wall:.1} s",
+        100.0 * share
+    );
 }

@@ -27,7 +27,11 @@ use protocol::RunId;
 pub fn bin_dir() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable path");
     let deps = exe.parent().expect("deps folder");
-    let dir = if deps.ends_with("deps") { deps.parent().expect("profile folder") } else { deps };
+    let dir = if deps.ends_with("deps") {
+        deps.parent().expect("profile folder")
+    } else {
+        deps
+    };
     dir.to_path_buf()
 }
 
@@ -44,7 +48,14 @@ pub fn bin(name: &str) -> PathBuf {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml");
         let output = Command::new(&cargo)
-            .args(["build", "--workspace", "--bins", "--profile", profile, "--manifest-path"])
+            .args([
+                "build",
+                "--workspace",
+                "--bins",
+                "--profile",
+                profile,
+                "--manifest-path",
+            ])
             .arg(&manifest)
             .arg("--target-dir")
             .arg(target)
@@ -91,7 +102,11 @@ pub struct Proc {
     status: Option<ExitStatus>,
 }
 
-fn reader(pipe: impl Read + Send + 'static, lines: Arc<Mutex<Vec<String>>>, tx: mpsc::Sender<String>) {
+fn reader(
+    pipe: impl Read + Send + 'static,
+    lines: Arc<Mutex<Vec<String>>>,
+    tx: mpsc::Sender<String>,
+) {
     std::thread::spawn(move || {
         for line in BufReader::new(pipe).lines() {
             let Ok(line) = line else { break };
@@ -104,13 +119,28 @@ fn reader(pipe: impl Read + Send + 'static, lines: Arc<Mutex<Vec<String>>>, tx: 
 impl Proc {
     /// Spawns `command` with piped output.
     pub fn spawn(name: &str, mut command: Command) -> Proc {
-        command.stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
-        let mut child = command.spawn().unwrap_or_else(|e| panic!("cannot spawn {name}: {e}"));
+        command
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = command
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot spawn {name}: {e}"));
         let lines = Arc::new(Mutex::new(Vec::new()));
         let (tx, events) = mpsc::channel();
-        reader(child.stdout.take().expect("stdout"), lines.clone(), tx.clone());
+        reader(
+            child.stdout.take().expect("stdout"),
+            lines.clone(),
+            tx.clone(),
+        );
         reader(child.stderr.take().expect("stderr"), lines.clone(), tx);
-        Proc { name: name.to_owned(), child, lines, events, status: None }
+        Proc {
+            name: name.to_owned(),
+            child,
+            lines,
+            events,
+            status: None,
+        }
     }
 
     /// The OS process id.
@@ -126,7 +156,13 @@ impl Proc {
     /// Waits until a line containing `needle` appears; `false` at the deadline.
     pub fn wait_for_line(&mut self, needle: &str, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
-        if self.lines.lock().expect("lines").iter().any(|l| l.contains(needle)) {
+        if self
+            .lines
+            .lock()
+            .expect("lines")
+            .iter()
+            .any(|l| l.contains(needle))
+        {
             return true;
         }
         loop {
@@ -213,14 +249,20 @@ impl Fixture {
     /// `subsystem-node` for `subsystem` of `run` (with RUST_LOG=info for the test's log).
     pub fn node(&mut self, run: &RunId, subsystem: &str) -> usize {
         let mut c = Command::new(bin("subsystem-node"));
-        c.env("ARMADA_RUN", run.as_str()).env("ARMADA_SUBSYSTEM", subsystem).env("RUST_LOG", "info");
+        c.env("ARMADA_RUN", run.as_str())
+            .env("ARMADA_SUBSYSTEM", subsystem)
+            .env("RUST_LOG", "info");
         self.spawn(subsystem, c)
     }
 
     /// `coordinator` of `run` with `args`.
     pub fn coordinator(&mut self, run: &RunId, args: &[&str], out: &Path) -> usize {
         let mut c = Command::new(bin("coordinator"));
-        c.args(args).arg("--out").arg(out).env("ARMADA_RUN", run.as_str()).env("RUST_LOG", "info");
+        c.args(args)
+            .arg("--out")
+            .arg(out)
+            .env("ARMADA_RUN", run.as_str())
+            .env("RUST_LOG", "info");
         self.spawn("coordinator", c)
     }
 
@@ -261,7 +303,8 @@ pub fn cpu_seconds(pid: u32) -> f64 {
     let rest = &stat[stat.rfind(')').expect("comm") + 2..];
     let fields: Vec<&str> = rest.split_whitespace().collect();
     // utime and stime are fields 14 and 15 of the whole line: 12 and 13 after the comm.
-    let ticks: u64 = fields[11].parse::<u64>().expect("utime") + fields[12].parse::<u64>().expect("stime");
+    let ticks: u64 =
+        fields[11].parse::<u64>().expect("utime") + fields[12].parse::<u64>().expect("stime");
     ticks as f64 / clock_ticks()
 }
 
@@ -289,15 +332,20 @@ pub fn alive(pid: u32) -> bool {
 /// Reads `dir/result.json`.
 pub fn result(dir: &Path) -> serde_json::Value {
     let path = dir.join("result.json");
-    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
+    let text =
+        std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("read {}: {e}", path.display()));
     serde_json::from_str(&text).expect("parse result.json")
 }
 
 /// The run id `launch` logged (`run=<id>` in its "starting the processes" info line).
 pub fn logged_run(output: &str) -> Option<RunId> {
-    let line = output.lines().find(|l| l.contains("starting the processes of the run"))?;
+    let line = output
+        .lines()
+        .find(|l| l.contains("starting the processes of the run"))?;
     let start = line.find("run=")? + 4;
-    let id: String =
-        line[start..].chars().take_while(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_').collect();
+    let id: String = line[start..]
+        .chars()
+        .take_while(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+        .collect();
     RunId::new(&id).ok()
 }
