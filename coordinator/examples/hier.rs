@@ -11,6 +11,7 @@ fn main() {
     let method = match args.get(1).map(|s| s.as_str()).unwrap_or("anderson") {
         "relaxation" => Method::Relaxation { omega: None },
         "paper" => Method::Paper { omega: None },
+        "newton" => Method::Newton { krylov: 40 },
         "nk" => Method::NewtonKrylov {
             krylov: std::env::var("KRYLOV")
                 .ok()

@@ -47,6 +47,13 @@ pub enum Method {
         /// Largest Krylov subspace per outer iteration.
         krylov: usize,
     },
+    /// Newton–Krylov on `e(w) = 0` with price-only local problems (SPEC §7 `newton`):
+    /// GMRES with tangent rounds to every subsystem, the same trust radius and
+    /// backtracking, no Anderson fallback.
+    Newton {
+        /// Largest Krylov subspace per outer iteration.
+        krylov: usize,
+    },
     /// Damped fixed-point iteration `w <- w + omega e`.
     Relaxation {
         /// `omega`; `None` = `1/n`.
@@ -66,6 +73,7 @@ impl Method {
         match self {
             Self::Anderson { .. } => "anderson",
             Self::NewtonKrylov { .. } => "newton-krylov",
+            Self::Newton { .. } => "newton",
             Self::Relaxation { .. } => "relaxation",
             Self::Paper { .. } => "paper",
         }
@@ -77,7 +85,7 @@ impl Method {
             Self::Anderson { .. } | Self::Relaxation { .. } | Self::NewtonKrylov { .. } => {
                 LocalKind::ObjectAware
             }
-            Self::Paper { .. } => LocalKind::PriceOnly,
+            Self::Paper { .. } | Self::Newton { .. } => LocalKind::PriceOnly,
         }
     }
 
@@ -150,7 +158,7 @@ impl CoordinationOptions {
                     }
                 }
             }
-            Method::NewtonKrylov { krylov } => {
+            Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
                 if krylov == 0 || krylov > 500 {
                     return bad("krylov", "must be between 1 and 500");
                 }
@@ -523,7 +531,7 @@ pub fn coordinate_from(
             omega.unwrap_or(1.0 / na as f64)
         }
         Method::Paper { omega } => omega.unwrap_or(1.0),
-        Method::NewtonKrylov { .. } => 1.0,
+        Method::NewtonKrylov { .. } | Method::Newton { .. } => 1.0,
     };
 
     // Start: the coupled model at the start torques.
@@ -677,7 +685,7 @@ pub fn coordinate_from(
                     &scale,
                 )
             }
-            Method::NewtonKrylov { krylov } => {
+            Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
                 let residual = scaled_norm(&e, &scale);
                 anderson.next(
                     &w,
@@ -854,10 +862,12 @@ fn jacobian_vector(
     rounds: &mut usize,
 ) -> Result<Vec<f64>> {
     builder.build(problem, layout, v);
+    // Object-aware `w` holds no object prediction: only the arms answer tangents.
+    let answering = if layout.kind == LocalKind::ObjectAware { layout.arms } else { layout.arms + 1 };
     let requests: Vec<Request<'_>> = builder
         .requests(layout.arms)
         .into_iter()
-        .take(layout.arms)
+        .take(answering)
         .map(|r| Request {
             kind: RequestKind::Tangent,
             ..r

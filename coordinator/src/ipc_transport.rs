@@ -1,6 +1,9 @@
 //! The coordination loop's [`Transport`] over iceoryx2: one round trip is "send every
 //! node its predictions, wait for every response with a deadline".
 //!
+//! A [`RequestKind::Tangent`] request travels as a `Tangent` message and is answered in
+//! the response layout with the tangents of positions, prices and torques.
+//!
 //! Wire layout (see `docs/processes.md`): predictions are 2 sequences of `samples`
 //! two-vectors (`first`, `second` of the [`Request`]); responses are positions, prices,
 //! and for an arm a third sequence whose first `2N` numbers are its torques (zero-padded).
@@ -161,9 +164,6 @@ impl Transport for Iceoryx2Transport {
         }
         let seq = 2 * self.samples;
         for (r, id) in requests.iter().zip(&ids) {
-            if r.kind != RequestKind::Solve {
-                return Err(transport_error(id, format!("round {round}: {:?} requests are not carried over iceoryx2 yet (use --transport in-process for this method)", r.kind)));
-            }
             if r.first.len() != seq || r.second.len() != seq {
                 return Err(transport_error(
                     id,
@@ -177,11 +177,16 @@ impl Transport for Iceoryx2Transport {
             self.buffer.clear();
             self.buffer.extend_from_slice(r.first);
             self.buffer.extend_from_slice(r.second);
-            self.link
-                .send_prediction(*id, round, &self.buffer)
-                .map_err(|e| {
-                    transport_error(id, format!("sending the predictions of round {round}: {e}"))
-                })?;
+            let sent = match r.kind {
+                RequestKind::Solve => self.link.send_prediction(*id, round, &self.buffer),
+                RequestKind::Tangent => self.link.send_tangent(*id, round, &self.buffer),
+            };
+            sent.map_err(|e| {
+                transport_error(
+                    id,
+                    format!("sending the {:?} request of round {round}: {e}", r.kind),
+                )
+            })?;
         }
         self.last_round = round;
         let started = Instant::now();

@@ -44,11 +44,14 @@ struct Args {
     #[arg(default_value = "dual-arm")]
     scenario: String,
     /// Coordination method.
-    #[arg(long, value_enum, default_value_t = MethodArg::Anderson)]
+    #[arg(long, value_enum, default_value_t = MethodArg::NewtonKrylov)]
     method: MethodArg,
     /// Anderson history depth.
     #[arg(long, default_value_t = 10)]
     depth: usize,
+    /// Largest Krylov subspace per Newton–Krylov iteration.
+    #[arg(long, default_value_t = 40)]
+    krylov: usize,
     /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
     #[arg(long)]
     omega: Option<f64>,
@@ -75,8 +78,11 @@ struct Args {
 /// Coordination methods (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum MethodArg {
-    /// Anderson acceleration of the damped map, object-aware local problems (default).
+    /// Anderson acceleration of the damped map, object-aware local problems.
     Anderson,
+    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
+    /// steps where Newton does not halve the error (default).
+    NewtonKrylov,
     /// Damped fixed-point iteration, object-aware local problems.
     Relaxation,
     /// The paper's scheme: prices fixed at zero (consistent, not optimal).
@@ -89,6 +95,9 @@ impl Args {
             MethodArg::Anderson => Method::Anderson {
                 depth: self.depth,
                 omega: self.omega,
+            },
+            MethodArg::NewtonKrylov => Method::NewtonKrylov {
+                krylov: self.krylov,
             },
             MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
             MethodArg::Paper => Method::Paper { omega: self.omega },
@@ -104,7 +113,18 @@ impl Args {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    // Usage errors exit 1 (clap's default, 2, means "ran, did not converge" here).
+    let args = match Args::try_parse() {
+        Ok(args) => args,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::FAILURE
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
     init_tracing();
     match run(&args) {
         Ok(code) => code,

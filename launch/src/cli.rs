@@ -58,6 +58,9 @@ pub enum MethodArg {
     /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
     /// steps where Newton does not halve the error (default).
     NewtonKrylov,
+    /// Newton–Krylov with price-only local problems (stationary points, may land on a
+    /// saddle of the centralised problem).
+    Newton,
     /// Damped fixed-point iteration, object-aware local problems.
     Relaxation,
     /// The paper's scheme: prices fixed at zero (consistent, not optimal).
@@ -136,6 +139,7 @@ impl RunArgs {
             MethodArg::NewtonKrylov => Method::NewtonKrylov {
                 krylov: self.krylov,
             },
+            MethodArg::Newton => Method::Newton { krylov: self.krylov },
             MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
             MethodArg::Paper => Method::Paper { omega: self.omega },
         };

@@ -58,6 +58,7 @@ pub fn methods() -> Vec<Method> {
         },
         Method::NewtonKrylov { krylov: 40 },
         Method::Relaxation { omega: None },
+        Method::Newton { krylov: 40 },
         Method::Paper { omega: None },
     ]
 }

@@ -16,6 +16,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
+use coordinator::coordination::Method;
 use coordinator::report::RunResult;
 use protocol::ipc::remove_run_leftovers;
 use protocol::RunId;
@@ -172,18 +173,28 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let spawned = (|| -> Result<()> {
         let mut c = Command::new(&coordinator_bin);
         c.arg(&args.scenario)
-            .args(["--method", options.method.name()])
-            .args(["--depth", &args.depth.to_string()])
-            .args(["--tolerance", &args.tolerance.to_string()])
+            .args(["--method", options.method.name()]);
+        let omega = match options.method {
+            Method::Anderson { depth, omega } => {
+                c.args(["--depth", &depth.to_string()]);
+                omega
+            }
+            Method::NewtonKrylov { krylov } => {
+                c.args(["--krylov", &krylov.to_string()]);
+                None
+            }
+            Method::Relaxation { omega } | Method::Paper { omega } => omega,
+        };
+        if let Some(w) = omega {
+            c.args(["--omega", &w.to_string()]);
+        }
+        c.args(["--tolerance", &args.tolerance.to_string()])
             .args(["--max-iterations", &args.max_iterations.to_string()])
             .args(["--max-seconds", &args.max_seconds.to_string()])
             .arg("--out")
             .arg(&args.out)
             .env("ARMADA_RUN", run.as_str())
             .env("RUST_LOG", &rust_log);
-        if let Some(w) = args.omega {
-            c.args(["--omega", &w.to_string()]);
-        }
         procs.push(spawn("coordinator", c, 0, &tx)?);
         for name in &names {
             let mut c = Command::new(&node_bin);

@@ -14,7 +14,7 @@ use crate::{
 pub struct PredictionHeader {
     /// [`PROTOCOL_VERSION`] of the sender.
     pub protocol_version: u32,
-    /// [`MessageKind`] code: `Predict` or `Shutdown`.
+    /// [`MessageKind`] code: `Predict`, `Tangent` or `Shutdown`.
     pub kind: u32,
     /// Session nonce, from `Setup`.
     pub nonce: u64,
@@ -50,6 +50,9 @@ pub struct Prediction<'a> {
 pub enum ToNode<'a> {
     /// Solve against these predictions.
     Predict(Prediction<'a>),
+    /// Answer the directional derivative of the last response along these prediction
+    /// tangents (same layout as the predictions).
+    Tangent(Prediction<'a>),
     /// Stop (sent with an empty payload).
     Shutdown {
         /// Session nonce.
@@ -66,11 +69,15 @@ impl<'a> ToNode<'a> {
     /// have the length its shape promises.
     pub fn header(&self) -> Result<PredictionHeader, ProtocolError> {
         Ok(match *self {
-            ToNode::Predict(p) => {
+            ToNode::Predict(p) | ToNode::Tangent(p) => {
                 check_len(p.shape, p.data)?;
+                let kind = match self {
+                    ToNode::Tangent(_) => MessageKind::Tangent,
+                    _ => MessageKind::Predict,
+                };
                 PredictionHeader {
                     protocol_version: PROTOCOL_VERSION,
-                    kind: MessageKind::Predict.code(),
+                    kind: kind.code(),
                     nonce: p.nonce,
                     round: p.round,
                     subsystem: p.subsystem.code(),
@@ -97,7 +104,7 @@ impl<'a> ToNode<'a> {
     /// The payload to send (empty for `Shutdown`).
     pub fn payload(&self) -> &'a [f64] {
         match *self {
-            ToNode::Predict(p) => p.data,
+            ToNode::Predict(p) | ToNode::Tangent(p) => p.data,
             ToNode::Shutdown { .. } => &[],
         }
     }
@@ -105,14 +112,14 @@ impl<'a> ToNode<'a> {
     /// The receiver.
     pub fn subsystem(&self) -> SubsystemId {
         match *self {
-            ToNode::Predict(p) => p.subsystem,
+            ToNode::Predict(p) | ToNode::Tangent(p) => p.subsystem,
             ToNode::Shutdown { subsystem, .. } => subsystem,
         }
     }
 }
 
-/// Decodes a received prediction; checks version, kind, nonce, subsystem, round, shape and
-/// payload length (a `Shutdown` skips the shape checks). Never panics.
+/// Decodes a received prediction or tangent; checks version, kind, nonce, subsystem, round,
+/// shape and payload length (a `Shutdown` skips the shape checks). Never panics.
 pub fn decode<'a>(
     header: &PredictionHeader,
     payload: &'a [f64],
@@ -127,7 +134,7 @@ pub fn decode<'a>(
         });
     }
     let is_predict = match kind {
-        Some(MessageKind::Predict) => true,
+        Some(MessageKind::Predict) | Some(MessageKind::Tangent) => true,
         Some(MessageKind::Shutdown) => false,
         _ => {
             return Err(ProtocolError::UnexpectedKind {
@@ -149,13 +156,18 @@ pub fn decode<'a>(
     )?;
     let subsystem = SubsystemId::from_code(header.subsystem);
     Ok(if is_predict {
-        ToNode::Predict(Prediction {
+        let p = Prediction {
             nonce: header.nonce,
             round: header.round,
             subsystem,
             shape,
             data: payload,
-        })
+        };
+        if kind == Some(MessageKind::Tangent) {
+            ToNode::Tangent(p)
+        } else {
+            ToNode::Predict(p)
+        }
     } else {
         ToNode::Shutdown {
             nonce: header.nonce,

@@ -800,6 +800,25 @@ impl CoordinatorLink {
         p.predictions.send(msg.header()?, msg.payload())
     }
 
+    /// Sends the prediction tangents of `round` to `subsystem` (a Newton–Krylov
+    /// Jacobian-vector product); same length rule as [`CoordinatorLink::send_prediction`].
+    pub fn send_tangent(
+        &self,
+        subsystem: SubsystemId,
+        round: u64,
+        data: &[f64],
+    ) -> Result<(), ProtocolError> {
+        let p = self.port(subsystem)?;
+        let msg = ToNode::Tangent(Prediction {
+            nonce: self.nonce,
+            round,
+            subsystem,
+            shape: p.spec.prediction,
+            data,
+        });
+        p.predictions.send(msg.header()?, msg.payload())
+    }
+
     /// Tells every node to stop: a control-plane `Shutdown` and a hot-path `Shutdown`.
     /// Keeps going past failures and returns the first.
     pub fn send_shutdown(&self, round: u64, reason: &str) -> Result<(), ProtocolError> {

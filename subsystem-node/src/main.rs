@@ -51,7 +51,18 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
+    // Usage errors exit 1, like every other error of the node.
+    let args = match Args::try_parse() {
+        Ok(args) => args,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::FAILURE
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
     init_tracing();
     match run(&args) {
         Ok(()) => ExitCode::SUCCESS,
@@ -185,19 +196,35 @@ impl Worker {
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
         let r = self.local.respond(first, second)?;
-        self.fill(&r);
+        self.fill(&r.positions, &r.price, &r.torques);
         Ok(summary(&r))
+    }
+
+    /// Fills `self.payload` with the directional derivative of the last response along the
+    /// prediction tangents in `data`.
+    fn tangent(&mut self, data: &[f64]) -> Result<SolveSummary, subsystem_node::Error> {
+        let seq = 2 * self.samples;
+        let (first, second) = data.split_at(seq);
+        let t = self.local.tangent(first, second)?;
+        self.fill(&t.positions, &t.price, &t.torques);
+        Ok(SolveSummary {
+            local_cost: 0.0,
+            iterations: 0,
+            status: WireStatus::Converged,
+            gradient_norm: 0.0,
+            solve_seconds: 0.0,
+        })
     }
 
     /// Layout (see `docs/processes.md`): positions, prices, and for an arm its `2N`
     /// torques zero-padded to a third sequence.
-    fn fill(&mut self, r: &Response) {
+    fn fill(&mut self, positions: &[f64], price: &[f64], torques: &[f64]) {
         let seq = 2 * self.samples;
         self.payload.fill(0.0);
-        self.payload[..seq].copy_from_slice(&r.positions);
-        self.payload[seq..2 * seq].copy_from_slice(&r.price);
-        if !r.torques.is_empty() {
-            self.payload[2 * seq..2 * seq + r.torques.len()].copy_from_slice(&r.torques);
+        self.payload[..seq].copy_from_slice(positions);
+        self.payload[seq..2 * seq].copy_from_slice(price);
+        if !torques.is_empty() {
+            self.payload[2 * seq..2 * seq + torques.len()].copy_from_slice(torques);
         }
     }
 }
@@ -276,9 +303,10 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
             Some(NodeEvent::CoordinatorDied) => bail!("the coordinator died (round {next_round})"),
             Some(NodeEvent::TerminationRequested) => return Ok(End::Signal),
         };
-        let prediction =
+        let (prediction, tangent) =
             match link.decode(&received, RoundRule::AtLeast(next_round), worker.prediction) {
-                Ok(ToNode::Predict(p)) => p,
+                Ok(ToNode::Predict(p)) => (p, false),
+                Ok(ToNode::Tangent(p)) => (p, true),
                 Ok(ToNode::Shutdown { round, .. }) => {
                     return Ok(End::Shutdown(format!(
                         "shutdown on the prediction channel at round {round}"
@@ -295,7 +323,12 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
                 Err(e) => return Err(e).context("invalid prediction"),
             };
         let round = prediction.round;
-        match worker.solve(prediction.data) {
+        let answer = if tangent {
+            worker.tangent(prediction.data)
+        } else {
+            worker.solve(prediction.data)
+        };
+        match answer {
             Ok(summary) => {
                 link.send_response(round, worker.response, summary, &worker.payload)
                     .with_context(|| format!("sending the response of round {round}"))?;
@@ -305,6 +338,7 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
                     iterations = summary.iterations,
                     cost = summary.local_cost,
                     seconds = summary.solve_seconds,
+                    tangent,
                     "round answered"
                 );
             }
