@@ -64,6 +64,11 @@ struct Args {
     /// Wall-clock budget of the coordination (s).
     #[arg(long, default_value_t = 600.0)]
     max_seconds: f64,
+    /// Every coordination setting as the JSON of `CoordinationOptions` (what `launch`
+    /// passes); replaces --method, --depth, --krylov, --omega, --tolerance,
+    /// --max-iterations and --max-seconds.
+    #[arg(long, env = "ARMADA_OPTIONS_JSON")]
+    options_json: Option<String>,
     /// Seconds to wait for every node to register.
     #[arg(long, env = "ARMADA_WAIT_SECONDS", default_value_t = 60.0)]
     wait_seconds: f64,
@@ -83,6 +88,10 @@ enum MethodArg {
     /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
     /// steps where Newton does not halve the error (default).
     NewtonKrylov,
+    /// Newton–Krylov with price-only local problems, tangent rounds to every subsystem.
+    Newton,
+    /// Newton–Krylov with price-only local problems.
+    Newton,
     /// Damped fixed-point iteration, object-aware local problems.
     Relaxation,
     /// The paper's scheme: prices fixed at zero (consistent, not optimal).
@@ -90,7 +99,10 @@ enum MethodArg {
 }
 
 impl Args {
-    fn options(&self) -> CoordinationOptions {
+    fn options(&self) -> Result<CoordinationOptions> {
+        if let Some(json) = &self.options_json {
+            return serde_json::from_str(json).context("--options-json");
+        }
         let method = match self.method {
             MethodArg::Anderson => Method::Anderson {
                 depth: self.depth,
@@ -99,16 +111,22 @@ impl Args {
             MethodArg::NewtonKrylov => Method::NewtonKrylov {
                 krylov: self.krylov,
             },
+            MethodArg::Newton => Method::Newton {
+                krylov: self.krylov,
+            },
+            MethodArg::Newton => Method::Newton {
+                krylov: self.krylov,
+            },
             MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
             MethodArg::Paper => Method::Paper { omega: self.omega },
         };
-        CoordinationOptions {
+        Ok(CoordinationOptions {
             method,
             tolerance: self.tolerance,
             max_iterations: self.max_iterations,
             max_seconds: self.max_seconds,
             ..CoordinationOptions::default()
-        }
+        })
     }
 }
 
@@ -174,7 +192,7 @@ fn run(args: &Args) -> Result<ExitCode> {
     let round = seconds("round-seconds", args.round_seconds)?;
     let scenario = load_scenario(&args.scenario)?;
     let problem = Problem::new(&scenario);
-    let options = args.options();
+    let options = args.options()?;
     options.validate()?;
     let scenario_toml = scenario
         .to_toml()

@@ -16,7 +16,6 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use coordinator::coordination::Method;
 use coordinator::report::RunResult;
 use protocol::ipc::remove_run_leftovers;
 use protocol::RunId;
@@ -172,25 +171,12 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let mut procs: Vec<Proc> = Vec::new();
     let spawned = (|| -> Result<()> {
         let mut c = Command::new(&coordinator_bin);
+        // Every coordination setting in one JSON argument: no flag mapping to keep in step
+        // with the methods.
+        let json = serde_json::to_string(&options).context("encoding the coordination options")?;
         c.arg(&args.scenario)
-            .args(["--method", options.method.name()]);
-        let omega = match options.method {
-            Method::Anderson { depth, omega } => {
-                c.args(["--depth", &depth.to_string()]);
-                omega
-            }
-            Method::NewtonKrylov { krylov } => {
-                c.args(["--krylov", &krylov.to_string()]);
-                None
-            }
-            Method::Relaxation { omega } | Method::Paper { omega } => omega,
-        };
-        if let Some(w) = omega {
-            c.args(["--omega", &w.to_string()]);
-        }
-        c.args(["--tolerance", &args.tolerance.to_string()])
-            .args(["--max-iterations", &args.max_iterations.to_string()])
-            .args(["--max-seconds", &args.max_seconds.to_string()])
+            .arg("--options-json")
+            .arg(json)
             .arg("--out")
             .arg(&args.out)
             .env("ARMADA_RUN", run.as_str())
