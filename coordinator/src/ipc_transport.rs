@@ -159,8 +159,16 @@ impl Transport for Iceoryx2Transport {
     fn exchange(&mut self, round: u64, requests: &[Request<'_>]) -> Result<Vec<Response>> {
         let all = self.link.subsystems();
         let ids: Vec<SubsystemId> = requests.iter().map(|r| wire_id(r.subsystem)).collect();
-        if let Some(s) = all.iter().find(|s| !ids.contains(s)) {
-            return Err(transport_error(s, format!("round {round} does not ask it: the iceoryx2 transport exchanges with every subsystem each round")));
+        for (i, id) in ids.iter().enumerate() {
+            if !all.contains(id) {
+                return Err(transport_error(
+                    id,
+                    format!("round {round}: no such subsystem in this run"),
+                ));
+            }
+            if ids[..i].contains(id) {
+                return Err(transport_error(id, format!("round {round}: asked twice")));
+            }
         }
         let seq = 2 * self.samples;
         for (r, id) in requests.iter().zip(&ids) {
@@ -192,7 +200,7 @@ impl Transport for Iceoryx2Transport {
         let started = Instant::now();
         let outcome = self
             .link
-            .wait_responses(round, started + self.round_timeout)
+            .wait_responses_from(round, &ids, started + self.round_timeout)
             .map_err(|e| {
                 transport_error(
                     culprit(&e),

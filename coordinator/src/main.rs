@@ -90,8 +90,6 @@ enum MethodArg {
     NewtonKrylov,
     /// Newton–Krylov with price-only local problems, tangent rounds to every subsystem.
     Newton,
-    /// Newton–Krylov with price-only local problems.
-    Newton,
     /// Damped fixed-point iteration, object-aware local problems.
     Relaxation,
     /// The paper's scheme: prices fixed at zero (consistent, not optimal).
@@ -109,9 +107,6 @@ impl Args {
                 omega: self.omega,
             },
             MethodArg::NewtonKrylov => Method::NewtonKrylov {
-                krylov: self.krylov,
-            },
-            MethodArg::Newton => Method::Newton {
                 krylov: self.krylov,
             },
             MethodArg::Newton => Method::Newton {

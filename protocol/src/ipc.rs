@@ -853,6 +853,27 @@ impl CoordinatorLink {
         round: u64,
         deadline: Instant,
     ) -> Result<RoundOutcome, ProtocolError> {
+        self.wait_responses_from(round, &self.subsystems(), deadline)
+    }
+
+    /// Like [`CoordinatorLink::wait_responses`], for a round sent to `subsystems` only (e.g.
+    /// tangent rounds that skip the object). `Complete` holds their responses in link
+    /// order; a response of another subsystem for this round is logged and dropped. A node
+    /// of the run that dies is reported whether it was asked or not.
+    pub fn wait_responses_from(
+        &self,
+        round: u64,
+        subsystems: &[SubsystemId],
+        deadline: Instant,
+    ) -> Result<RoundOutcome, ProtocolError> {
+        for s in subsystems {
+            self.port(*s)?;
+        }
+        let wanted: Vec<bool> = self
+            .ports
+            .iter()
+            .map(|p| subsystems.contains(&p.spec.subsystem))
+            .collect();
         let n = self.ports.len();
         let mut slots: Vec<Option<ReceivedResponse>> = (0..n).map(|_| None).collect();
         let mut dead: Vec<SubsystemId> = Vec::new();
@@ -881,13 +902,14 @@ impl CoordinatorLink {
             self.ports
                 .iter()
                 .zip(slots)
-                .filter(|(_, s)| s.is_none())
-                .map(|(p, _)| p.spec.subsystem)
+                .zip(&wanted)
+                .filter(|((_, s), w)| **w && s.is_none())
+                .map(|((p, _), _)| p.spec.subsystem)
                 .collect()
         };
 
         loop {
-            if slots.iter().all(Option::is_some) {
+            if slots.iter().zip(&wanted).all(|(s, w)| s.is_some() || !w) {
                 return Ok(RoundOutcome::Complete(
                     slots.into_iter().flatten().collect(),
                 ));
@@ -948,6 +970,9 @@ impl CoordinatorLink {
                                 )
                                 .map(|_| ());
                                 match checked {
+                                    Ok(()) if !wanted[i] => {
+                                        warn!(subsystem = %s, round, "response to a round it was not sent dropped");
+                                    }
                                     Ok(()) => {
                                         if slots[i].is_some() {
                                             warn!(subsystem = %s, round, "duplicate response dropped");

@@ -857,9 +857,8 @@ fn scenarios_dir() -> PathBuf {
 
 fn file_text(name: &str, header: &str) -> String {
     format!(
-        "{header}#\n# Generated from the built-in by `cargo test -p subsystem-node --test scenario \
-         -- --ignored regenerate_scenario_files`;\n# every number is explicit (angles, object start, \
-         references).\n\n{}",
+        "{header}#\n# The numbers below are `launch scenario {name}` (the built-in, every number \
+         explicit:\n# angles, object start, references); regenerate them with it and keep this header.\n\n{}",
         toml_of(&scenario(name))
     )
 }
@@ -878,17 +877,7 @@ fn builtin_files_match() {
             "{} is stale: regenerate it",
             path.display()
         );
-        assert!(text.starts_with(header), "{}: header", path.display());
+        assert_eq!(text, file_text(name, header), "{}: regenerate it with `launch scenario {name}`", path.display());
     }
 }
 
-/// Rewrites `scenarios/*.toml` from the built-ins; run by hand (it is `#[ignore]`d).
-#[test]
-#[ignore]
-fn regenerate_scenario_files() {
-    for (name, header) in FILES {
-        let path = scenarios_dir().join(format!("{name}.toml"));
-        std::fs::write(&path, file_text(name, header))
-            .unwrap_or_else(|err| panic!("{}: {err}", path.display()));
-    }
-}

@@ -1,4 +1,5 @@
-//! Which local minimum the centralised solve reaches, by first trust radius.
+//! Which local minimum the centralised solve reaches, by first trust radius:
+//! `cargo run --release -p coordinator --example minima -- ring-8 0.5 5`.
 use coordinator::centralized::*;
 use subsystem_node::model::Problem;
 fn main() {
