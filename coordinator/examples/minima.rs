@@ -11,6 +11,12 @@ fn main() {
         let mut o = default_options();
         o.trust_radius = r;
         let c = solve_centralized(&p, None, &o).unwrap();
-        println!("{name} radius {r}: J={} {:?} its {} t={:.3}", c.cost.total(), c.report.status, c.report.iterations, c.seconds);
+        println!(
+            "{name} radius {r}: J={} {:?} its {} t={:.3}",
+            c.cost.total(),
+            c.report.status,
+            c.report.iterations,
+            c.seconds
+        );
     }
 }

@@ -863,7 +863,11 @@ fn jacobian_vector(
 ) -> Result<Vec<f64>> {
     builder.build(problem, layout, v);
     // Object-aware `w` holds no object prediction: only the arms answer tangents.
-    let answering = if layout.kind == LocalKind::ObjectAware { layout.arms } else { layout.arms + 1 };
+    let answering = if layout.kind == LocalKind::ObjectAware {
+        layout.arms
+    } else {
+        layout.arms + 1
+    };
     let requests: Vec<Request<'_>> = builder
         .requests(layout.arms)
         .into_iter()

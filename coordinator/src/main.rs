@@ -9,8 +9,6 @@
 //! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
 
 mod ipc_transport;
-#[path = "../../subsystem-node/src/settings.rs"]
-mod settings;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -29,7 +27,7 @@ use subsystem_node::scenario::{builtin, parse_scenario, Scenario};
 use tracing::{info, warn};
 
 use crate::ipc_transport::{node_specs, Iceoryx2Transport};
-use crate::settings::NodeSettings;
+use subsystem_node::settings::NodeSettings;
 
 /// The coordinator of an armada run: predicts the subsystems' interactions and prices
 /// and collects their answers over iceoryx2 shared memory until the prediction error
@@ -227,6 +225,10 @@ fn run(args: &Args) -> Result<ExitCode> {
     };
     transport.shutdown(&reason);
     drop(transport);
+    if outcome.is_err() {
+        // The nodes got Shutdown (and a dead one was reaped): clean up before failing.
+        remove_leftovers(run);
+    }
     let result = outcome.context("coordination over iceoryx2")?;
 
     let central =

@@ -139,7 +139,9 @@ impl RunArgs {
             MethodArg::NewtonKrylov => Method::NewtonKrylov {
                 krylov: self.krylov,
             },
-            MethodArg::Newton => Method::Newton { krylov: self.krylov },
+            MethodArg::Newton => Method::Newton {
+                krylov: self.krylov,
+            },
             MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
             MethodArg::Paper => Method::Paper { omega: self.omega },
         };

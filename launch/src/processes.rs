@@ -8,7 +8,7 @@
 //! child). When a child fails, or on a signal, every child gets SIGTERM and, after a grace
 //! period, SIGKILL.
 
-use std::io::{BufRead, BufReader, Read};
+use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, ExitStatus, Stdio};
 use std::sync::mpsc::{self, RecvTimeoutError, Sender};
@@ -85,7 +85,13 @@ fn pipe_reader(
                 Ok(0) | Err(_) => break,
                 Ok(_) => {
                     let text = String::from_utf8_lossy(&line);
-                    eprintln!("[{name}] {}", text.trim_end_matches(['\n', '\r']));
+                    // Never panic on a closed stderr: keep draining so the child never
+                    // blocks on a full pipe.
+                    let _ = writeln!(
+                        std::io::stderr().lock(),
+                        "[{name}] {}",
+                        text.trim_end_matches(['\n', '\r'])
+                    );
                 }
             }
         }

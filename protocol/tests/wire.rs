@@ -493,7 +493,10 @@ fn tangent_round_trip_keeps_its_kind() {
     let header = msg.header().unwrap();
     assert_eq!(header.kind, MessageKind::Tangent.code());
     let exp = expected(arm(1), RoundRule::AtLeast(6), shape);
-    assert_eq!(coordinator_to_node::decode(&header, &data, &exp).unwrap(), msg);
+    assert_eq!(
+        coordinator_to_node::decode(&header, &data, &exp).unwrap(),
+        msg
+    );
     // The shape checks apply as to a prediction.
     assert!(coordinator_to_node::decode(&header, &data[..10], &exp).is_err());
 }

@@ -10,6 +10,7 @@ pub mod local;
 pub mod model;
 pub mod ocp;
 pub mod scalar;
+pub mod settings;
 pub mod solver;
 pub mod sweep;
 pub mod trajectory;

@@ -10,8 +10,6 @@
 //!
 //! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
 
-mod settings;
-
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -28,7 +26,7 @@ use subsystem_node::scenario::parse_scenario;
 use subsystem_node::solver::SolveStatus;
 use tracing::{debug, info, warn};
 
-use crate::settings::NodeSettings;
+use subsystem_node::settings::NodeSettings;
 
 /// One subsystem of an armada run: solves its local problem each round for the
 /// coordinator of the run (over iceoryx2 shared memory).

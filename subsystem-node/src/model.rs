@@ -23,6 +23,37 @@ pub fn b_inverse<T: Real>(a: [T; 2]) -> [T; 2] {
     [a[0] + a[1], a[1]]
 }
 
+/// The trigonometric values an arm's functions need at one configuration: computed
+/// once per stage point in the forward sweep and reused by the adjoint.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ArmTrig<T> {
+    s1: T,
+    c1: T,
+    s2: T,
+    c2: T,
+    /// `sin(q1 - q2)`.
+    sd: T,
+    /// `cos(q1 - q2)`.
+    cd: T,
+}
+
+impl<T: Real> ArmTrig<T> {
+    /// The values at absolute angles `q`.
+    #[inline(always)]
+    pub fn new(q: [T; 2]) -> Self {
+        let (s1, c1) = q[0].sin_cos();
+        let (s2, c2) = q[1].sin_cos();
+        Self {
+            s1,
+            c1,
+            s2,
+            c2,
+            sd: s1 * c2 - c1 * s2,
+            cd: c1 * c2 + s1 * s2,
+        }
+    }
+}
+
 /// One arm with every derived constant of SPEC §2 precomputed.
 #[derive(Debug, Clone)]
 pub struct ArmModel {
@@ -106,8 +137,13 @@ impl ArmModel {
     /// End-effector position `p_e(q)`.
     #[inline(always)]
     pub fn position<T: Real>(&self, q: [T; 2]) -> [T; 2] {
-        let (s1, c1) = q[0].sin_cos();
-        let (s2, c2) = q[1].sin_cos();
+        self.position_at(&ArmTrig::new(q))
+    }
+
+    /// End-effector position from precomputed trigonometric values.
+    #[inline(always)]
+    pub fn position_at<T: Real>(&self, t: &ArmTrig<T>) -> [T; 2] {
+        let (s1, c1, s2, c2) = (t.s1, t.c1, t.s2, t.c2);
         let (u1, _) = self.unit(s1, c1);
         let (u2, _) = self.unit(s2, c2);
         [
@@ -119,8 +155,13 @@ impl ArmModel {
     /// `Jac(q)^T p_bar`: the adjoint of the angles from the adjoint of `p_e`.
     #[inline(always)]
     pub fn position_vjp<T: Real>(&self, q: [T; 2], p_bar: [T; 2]) -> [T; 2] {
-        let (s1, c1) = q[0].sin_cos();
-        let (s2, c2) = q[1].sin_cos();
+        self.position_vjp_at(&ArmTrig::new(q), p_bar)
+    }
+
+    /// [`Self::position_vjp`] from precomputed trigonometric values.
+    #[inline(always)]
+    pub fn position_vjp_at<T: Real>(&self, t: &ArmTrig<T>, p_bar: [T; 2]) -> [T; 2] {
+        let (s1, c1, s2, c2) = (t.s1, t.c1, t.s2, t.c2);
         let (_, du1) = self.unit(s1, c1);
         let (_, du2) = self.unit(s2, c2);
         [v2::dot(du1, p_bar) * self.l1, v2::dot(du2, p_bar) * self.l2]
@@ -158,11 +199,21 @@ impl ArmModel {
     /// `dx/dt = f(x, tau_ff, z)`; `z` is the object position the spring pulls toward.
     #[inline(always)]
     pub fn derivative<T: Real>(&self, x: &[T; 4], tau_ff: [T; 2], z: [T; 2]) -> [T; 4] {
-        let (s1, c1) = x[0].sin_cos();
-        let (s2, c2) = x[1].sin_cos();
-        let (u1, du1) = self.unit(s1, c1);
-        let (u2, du2) = self.unit(s2, c2);
-        let (sd, cd) = (x[0] - x[1]).sin_cos();
+        self.derivative_at(&ArmTrig::new([x[0], x[1]]), x, tau_ff, z)
+    }
+
+    /// [`Self::derivative`] with the trigonometric values of `x`'s angles precomputed.
+    #[inline(always)]
+    pub fn derivative_at<T: Real>(
+        &self,
+        t: &ArmTrig<T>,
+        x: &[T; 4],
+        tau_ff: [T; 2],
+        z: [T; 2],
+    ) -> [T; 4] {
+        let (u1, du1) = self.unit(t.s1, t.c1);
+        let (u2, du2) = self.unit(t.s2, t.c2);
+        let (sd, cd) = (t.sd, t.cd);
         let (w1, w2) = (x[2], x[3]);
         let p = [
             u1[0] * self.l1 + u2[0] * self.l2 + self.base[0],
@@ -203,11 +254,34 @@ impl ArmModel {
         tau_bar: &mut [T; 2],
         z_bar: &mut [T; 2],
     ) {
-        let (s1, c1) = x[0].sin_cos();
-        let (s2, c2) = x[1].sin_cos();
-        let (u1, du1) = self.unit(s1, c1);
-        let (u2, du2) = self.unit(s2, c2);
-        let (sd, cd) = (x[0] - x[1]).sin_cos();
+        self.derivative_vjp_at(
+            &ArmTrig::new([x[0], x[1]]),
+            x,
+            z,
+            k,
+            k_bar,
+            x_bar,
+            tau_bar,
+            z_bar,
+        )
+    }
+
+    /// [`Self::derivative_vjp`] with the trigonometric values precomputed.
+    #[inline(always)]
+    pub fn derivative_vjp_at<T: Real>(
+        &self,
+        t: &ArmTrig<T>,
+        x: &[T; 4],
+        z: [T; 2],
+        k: &[T; 4],
+        k_bar: &[T; 4],
+        x_bar: &mut [T; 4],
+        tau_bar: &mut [T; 2],
+        z_bar: &mut [T; 2],
+    ) {
+        let (u1, du1) = self.unit(t.s1, t.c1);
+        let (u2, du2) = self.unit(t.s2, t.c2);
+        let (sd, cd) = (t.sd, t.cd);
         let (w1, w2) = (x[2], x[3]);
         let (wd1, wd2) = (k[2], k[3]);
         // dq/dt = w

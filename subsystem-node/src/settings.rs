@@ -2,12 +2,12 @@
 //! protocol): which local problem the arms solve and the local solver's budgets.
 //!
 //! Encoded as JSON so that a field added on one side and missing on the other is a named
-//! decode error, not a silent misread. Shared by both binaries from this one file (the
-//! coordinator includes it with `#[path]`) so the two sides cannot drift.
+//! decode error, not a silent misread. Both binaries use this one type, so the two sides
+//! cannot drift.
 
+use crate::local::LocalKind;
+use crate::solver::SolverOptions;
 use serde::{Deserialize, Serialize};
-use subsystem_node::local::LocalKind;
-use subsystem_node::solver::SolverOptions;
 
 /// What a node needs beyond the scenario to build its local problem.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -22,16 +22,14 @@ pub struct NodeSettings {
 impl NodeSettings {
     /// The settings of a method whose arms solve `kind` problems, with the core's default
     /// local solver options.
-    #[allow(dead_code)] // used by the coordinator only
     pub fn for_kind(kind: LocalKind) -> Self {
         Self {
             local_kind: kind,
-            solver: subsystem_node::local::default_options(kind),
+            solver: crate::local::default_options(kind),
         }
     }
 
     /// The bytes for `Setup.settings`.
-    #[allow(dead_code)] // used by the coordinator only
     pub fn encode(&self) -> Vec<u8> {
         serde_json::to_vec(self).expect("node settings always serialise")
     }

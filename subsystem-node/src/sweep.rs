@@ -26,7 +26,7 @@
 //! Everything is generic over [`Real`], so running it on dual numbers differentiates the
 //! gradient itself (exact Hessian columns).
 
-use crate::model::{ArmModel, ObjectModel, Problem};
+use crate::model::{ArmModel, ArmTrig, ObjectModel, Problem};
 use crate::scalar::{v2, Real};
 
 /// Which subsystems integrate together.
@@ -110,6 +110,8 @@ pub struct Sweep<T> {
     positions: Vec<T>,
     /// Spring force on the object `S[n]`, `2 * samples`.
     spring: Vec<T>,
+    /// Trigonometric values of every arm at every sample (`samples * arms`).
+    trig: Vec<ArmTrig<T>>,
     /// Costate scratch.
     x_bar: Vec<T>,
     k_bar: Vec<T>,
@@ -151,6 +153,7 @@ impl<T: Real> Sweep<T> {
             stage_derivs: vec![T::default(); nf * 4 * nx],
             positions: vec![T::default(); nsub * 2 * samples],
             spring: vec![T::default(); 2 * samples],
+            trig: vec![ArmTrig::default(); samples * na],
             x_bar: vec![T::default(); nx],
             k_bar: vec![T::default(); 4 * nx],
             stage_bar: vec![T::default(); nx],
@@ -245,8 +248,9 @@ impl<T: Real> Sweep<T> {
             } else {
                 &self.stage_points
             };
-            let q = [x[x_offset + 4 * a], x[x_offset + 4 * a + 1]];
-            let p = self.arms[a].position(q);
+            let trig = ArmTrig::new([x[x_offset + 4 * a], x[x_offset + 4 * a + 1]]);
+            self.trig[n * na + a] = trig;
+            let p = self.arms[a].position_at(&trig);
             self.positions[a * seq + 2 * n] = p[0];
             self.positions[a * seq + 2 * n + 1] = p[1];
         }
@@ -324,7 +328,7 @@ impl<T: Real> Sweep<T> {
                         inputs.tau_ff[a * 2 * self.intervals + 2 * k + 1],
                     ];
                     let z = self.arm_input(inputs, a, n);
-                    let d = self.arms[a].derivative(&xs, tau, z);
+                    let d = self.arms[a].derivative_at(&self.trig[n * na + a], &xs, tau, z);
                     self.stage_derivs[base + 4 * a..base + 4 * a + 4].copy_from_slice(&d);
                 }
                 if self.cluster.object {
@@ -483,18 +487,7 @@ impl<T: Real> Sweep<T> {
             if self.cluster.object {
                 pb = v2::add(pb, v2::mat_t(&self.arms[a].stiffness, s_bar));
             }
-            let q = if from_states {
-                [
-                    self.states[x_offset + 4 * a],
-                    self.states[x_offset + 4 * a + 1],
-                ]
-            } else {
-                [
-                    self.stage_points[x_offset + 4 * a],
-                    self.stage_points[x_offset + 4 * a + 1],
-                ]
-            };
-            let qb = self.arms[a].position_vjp(q, pb);
+            let qb = self.arms[a].position_vjp_at(&self.trig[n * na + a], pb);
             self.stage_bar[4 * a] += qb[0];
             self.stage_bar[4 * a + 1] += qb[1];
         }
@@ -541,7 +534,16 @@ impl<T: Real> Sweep<T> {
                     let mut xb = [T::default(); 4];
                     let mut tb = [T::default(); 2];
                     let mut zb = [T::default(); 2];
-                    self.arms[a].derivative_vjp(&xs, z, &kd, &kb, &mut xb, &mut tb, &mut zb);
+                    self.arms[a].derivative_vjp_at(
+                        &self.trig[n * na + a],
+                        &xs,
+                        z,
+                        &kd,
+                        &kb,
+                        &mut xb,
+                        &mut tb,
+                        &mut zb,
+                    );
                     for r in 0..4 {
                         self.stage_bar[4 * a + r] += xb[r];
                     }

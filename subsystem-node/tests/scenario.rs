@@ -877,7 +877,11 @@ fn builtin_files_match() {
             "{} is stale: regenerate it",
             path.display()
         );
-        assert_eq!(text, file_text(name, header), "{}: regenerate it with `launch scenario {name}`", path.display());
+        assert_eq!(
+            text,
+            file_text(name, header),
+            "{}: regenerate it with `launch scenario {name}`",
+            path.display()
+        );
     }
 }
-

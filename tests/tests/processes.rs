@@ -249,6 +249,8 @@ fn a_killed_node_fails_the_coordinator_quickly() {
     for &i in &[coordinator, nodes[1], nodes[2]] {
         assert!(!fx.proc(i).running());
     }
+    let left = protocol::ipc::run_leftovers(&run).expect("list leftovers");
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
 }
 
 #[test]
