@@ -3,6 +3,7 @@
 //! that the same loop runs in-process and over iceoryx2.
 
 pub mod centralized;
+pub mod cli;
 pub mod coordination;
 pub mod error;
 pub mod report;

@@ -3,7 +3,7 @@
 //! Creates the run's services for every subsystem of the scenario, waits for each node to
 //! register (with a deadline; the error names the missing ones), sends `Setup`, runs the
 //! coordination loop over iceoryx2, tells the nodes to shut down, solves the centralised
-//! problem in-process and writes `DIR/result.json`. Exit status: 0 converged, 2 ran but
+//! problem in-process and writes `DIR/result.json`. Exit status: 0 converged, 3 ran but
 //! did not converge, 1 error.
 //!
 //! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
@@ -15,9 +15,9 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use clap::{Parser, ValueEnum};
+use clap::Parser;
 use coordinator::centralized::{default_options, solve_centralized};
-use coordinator::coordination::{coordinate, CoordinationOptions, Method};
+use coordinator::coordination::{coordinate, CoordinationOptions};
 use coordinator::report::{ProcessInfo, RunResult};
 use coordinator::transport::Transport;
 use protocol::ipc::{remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
@@ -41,27 +41,8 @@ struct Args {
     /// A built-in scenario (dual-arm, dual-arm-paper, ring-N) or a TOML file.
     #[arg(default_value = "dual-arm")]
     scenario: String,
-    /// Coordination method.
-    #[arg(long, value_enum, default_value_t = MethodArg::NewtonKrylov)]
-    method: MethodArg,
-    /// Anderson history depth.
-    #[arg(long, default_value_t = 10)]
-    depth: usize,
-    /// Largest Krylov subspace per Newton–Krylov iteration.
-    #[arg(long, default_value_t = 40)]
-    krylov: usize,
-    /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
-    #[arg(long)]
-    omega: Option<f64>,
-    /// Stopping tolerance on NSSE and step.
-    #[arg(long, default_value_t = 1e-12)]
-    tolerance: f64,
-    /// Outer iteration budget.
-    #[arg(long, default_value_t = 500)]
-    max_iterations: usize,
-    /// Wall-clock budget of the coordination (s).
-    #[arg(long, default_value_t = 600.0)]
-    max_seconds: f64,
+    #[command(flatten)]
+    coordination: coordinator::cli::CoordinationArgs,
     /// Every coordination setting as the JSON of `CoordinationOptions` (what `launch`
     /// passes); replaces --method, --depth, --krylov, --omega, --tolerance,
     /// --max-iterations and --max-seconds.
@@ -78,48 +59,12 @@ struct Args {
     out: PathBuf,
 }
 
-/// Coordination methods (SPEC §7).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-enum MethodArg {
-    /// Anderson acceleration of the damped map, object-aware local problems.
-    Anderson,
-    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
-    /// steps where Newton does not halve the error (default).
-    NewtonKrylov,
-    /// Newton–Krylov with price-only local problems, tangent rounds to every subsystem.
-    Newton,
-    /// Damped fixed-point iteration, object-aware local problems.
-    Relaxation,
-    /// The paper's scheme: prices fixed at zero (consistent, not optimal).
-    Paper,
-}
-
 impl Args {
     fn options(&self) -> Result<CoordinationOptions> {
         if let Some(json) = &self.options_json {
             return serde_json::from_str(json).context("--options-json");
         }
-        let method = match self.method {
-            MethodArg::Anderson => Method::Anderson {
-                depth: self.depth,
-                omega: self.omega,
-            },
-            MethodArg::NewtonKrylov => Method::NewtonKrylov {
-                krylov: self.krylov,
-            },
-            MethodArg::Newton => Method::Newton {
-                krylov: self.krylov,
-            },
-            MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
-            MethodArg::Paper => Method::Paper { omega: self.omega },
-        };
-        Ok(CoordinationOptions {
-            method,
-            tolerance: self.tolerance,
-            max_iterations: self.max_iterations,
-            max_seconds: self.max_seconds,
-            ..CoordinationOptions::default()
-        })
+        Ok(self.coordination.options())
     }
 }
 
@@ -263,7 +208,7 @@ fn run(args: &Args) -> Result<ExitCode> {
     Ok(if report.converged {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(2)
+        ExitCode::from(coordinator::report::EXIT_NOT_CONVERGED)
     })
 }
 

@@ -9,6 +9,10 @@ use subsystem_node::trajectory::Trajectory;
 use crate::centralized::{CentralizedSolution, Conditioning};
 use crate::coordination::{CoordinationResult, IterationRecord};
 
+/// Exit status of a run that ran to its end without converging (0 = converged, 1 = could
+/// not run, 2 = bad command line, as clap reports it).
+pub const EXIT_NOT_CONVERGED: u8 = 3;
+
 /// `J` split as SPEC §6.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CostSplit {

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use coordinator::centralized::{default_options, gradient_options, solve_centralized};
-use coordinator::coordination::{coordinate, CoordinationOptions, Method};
+use coordinator::coordination::{coordinate, CoordinationOptions};
 use coordinator::report::RunResult;
 use coordinator::transport::InProcess;
 use subsystem_node::local::default_options as local_options;
@@ -50,23 +50,6 @@ pub enum Command {
     },
 }
 
-/// Coordination methods (SPEC §7).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum MethodArg {
-    /// Anderson acceleration of the damped map, object-aware local problems.
-    Anderson,
-    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
-    /// steps where Newton does not halve the error (default).
-    NewtonKrylov,
-    /// Newton–Krylov with price-only local problems (stationary points, may land on a
-    /// saddle of the centralised problem).
-    Newton,
-    /// Damped fixed-point iteration, object-aware local problems.
-    Relaxation,
-    /// The paper's scheme: prices fixed at zero (consistent, not optimal).
-    Paper,
-}
-
 /// Where the subsystems run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum TransportArg {
@@ -82,27 +65,8 @@ pub struct RunArgs {
     /// A built-in scenario (dual-arm, dual-arm-paper, ring-N) or a TOML file.
     #[arg(default_value = "dual-arm")]
     pub scenario: String,
-    /// Coordination method.
-    #[arg(long, value_enum, default_value_t = MethodArg::NewtonKrylov)]
-    pub method: MethodArg,
-    /// Anderson history depth.
-    #[arg(long, default_value_t = 10)]
-    pub depth: usize,
-    /// Largest Krylov subspace per Newton–Krylov iteration.
-    #[arg(long, default_value_t = 40)]
-    pub krylov: usize,
-    /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
-    #[arg(long)]
-    pub omega: Option<f64>,
-    /// Stopping tolerance on NSSE and step.
-    #[arg(long, default_value_t = 1e-12)]
-    pub tolerance: f64,
-    /// Outer iteration budget.
-    #[arg(long, default_value_t = 500)]
-    pub max_iterations: usize,
-    /// Wall-clock budget (s).
-    #[arg(long, default_value_t = 600.0)]
-    pub max_seconds: f64,
+    #[command(flatten)]
+    pub coordination: coordinator::cli::CoordinationArgs,
     /// Where the subsystems run.
     #[arg(long, value_enum, default_value_t = TransportArg::Iceoryx2)]
     pub transport: TransportArg,
@@ -131,27 +95,7 @@ pub struct CentralizedArgs {
 impl RunArgs {
     /// The coordination options these arguments select.
     pub fn options(&self) -> CoordinationOptions {
-        let method = match self.method {
-            MethodArg::Anderson => Method::Anderson {
-                depth: self.depth,
-                omega: self.omega,
-            },
-            MethodArg::NewtonKrylov => Method::NewtonKrylov {
-                krylov: self.krylov,
-            },
-            MethodArg::Newton => Method::Newton {
-                krylov: self.krylov,
-            },
-            MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
-            MethodArg::Paper => Method::Paper { omega: self.omega },
-        };
-        CoordinationOptions {
-            method,
-            tolerance: self.tolerance,
-            max_iterations: self.max_iterations,
-            max_seconds: self.max_seconds,
-            ..CoordinationOptions::default()
-        }
+        self.coordination.options()
     }
 }
 
@@ -231,7 +175,7 @@ fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
     Ok(if result.converged {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(2)
+        ExitCode::from(coordinator::report::EXIT_NOT_CONVERGED)
     })
 }
 
@@ -260,6 +204,6 @@ fn run_in_process(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     Ok(if report.converged {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(2)
+        ExitCode::from(coordinator::report::EXIT_NOT_CONVERGED)
     })
 }

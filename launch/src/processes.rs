@@ -232,7 +232,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     }
     let code = coordinator.status.and_then(|s| s.code());
     match code {
-        Some(0) | Some(2) => {}
+        Some(0) | Some(3) => {}
         _ => {
             let how = coordinator
                 .status
@@ -255,7 +255,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     Ok(if code == Some(0) {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(2)
+        ExitCode::from(coordinator::report::EXIT_NOT_CONVERGED)
     })
 }
 
@@ -285,7 +285,7 @@ fn supervise(procs: &mut [Proc], rx: &mpsc::Receiver<Event>, stop_now: bool) -> 
             debug!(process = %p.name, status = %describe(status), "exited");
             let by = if i == 0 {
                 // Coordinator done: nodes follow its Shutdown; if it failed, stop them soon.
-                if matches!(status.code(), Some(0) | Some(2)) {
+                if matches!(status.code(), Some(0) | Some(3)) {
                     NODES_AFTER_COORDINATOR
                 } else {
                     FAILURE_GRACE

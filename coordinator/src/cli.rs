@@ -1,0 +1,77 @@
+//! The coordination settings as command-line arguments, shared by the `coordinator`
+//! and `launch` binaries so that the two cannot drift (clap derive; the doc comments are
+//! the help text).
+
+use clap::{Args, ValueEnum};
+
+use crate::coordination::{CoordinationOptions, Method};
+
+/// Coordination methods (SPEC §7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
+    /// steps where Newton does not halve the error (default).
+    NewtonKrylov,
+    /// Anderson acceleration of the damped map, object-aware local problems.
+    Anderson,
+    /// Damped fixed-point iteration, object-aware local problems.
+    Relaxation,
+    /// Newton–Krylov with price-only local problems (stationary points; may land on a
+    /// saddle of the centralised problem).
+    Newton,
+    /// The paper's scheme: prices fixed at zero (consistent, not optimal).
+    Paper,
+}
+
+/// Coordination settings.
+#[derive(Debug, Clone, Args)]
+pub struct CoordinationArgs {
+    /// Coordination method.
+    #[arg(long, value_enum, default_value_t = MethodArg::NewtonKrylov)]
+    pub method: MethodArg,
+    /// Anderson history depth.
+    #[arg(long, default_value_t = 10)]
+    pub depth: usize,
+    /// Largest Krylov subspace per Newton–Krylov iteration.
+    #[arg(long, default_value_t = 40)]
+    pub krylov: usize,
+    /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
+    #[arg(long)]
+    pub omega: Option<f64>,
+    /// Stopping tolerance on NSSE and step.
+    #[arg(long, default_value_t = 1e-12)]
+    pub tolerance: f64,
+    /// Outer iteration budget.
+    #[arg(long, default_value_t = 500)]
+    pub max_iterations: usize,
+    /// Wall-clock budget of the coordination (s).
+    #[arg(long, default_value_t = 600.0)]
+    pub max_seconds: f64,
+}
+
+impl CoordinationArgs {
+    /// The options these arguments select (not yet validated).
+    pub fn options(&self) -> CoordinationOptions {
+        let method = match self.method {
+            MethodArg::NewtonKrylov => Method::NewtonKrylov {
+                krylov: self.krylov,
+            },
+            MethodArg::Anderson => Method::Anderson {
+                depth: self.depth,
+                omega: self.omega,
+            },
+            MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
+            MethodArg::Newton => Method::Newton {
+                krylov: self.krylov,
+            },
+            MethodArg::Paper => Method::Paper { omega: self.omega },
+        };
+        CoordinationOptions {
+            method,
+            tolerance: self.tolerance,
+            max_iterations: self.max_iterations,
+            max_seconds: self.max_seconds,
+            ..CoordinationOptions::default()
+        }
+    }
+}
