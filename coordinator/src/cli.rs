@@ -10,7 +10,7 @@ use crate::coordination::{CoordinationOptions, Method};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum MethodArg {
     /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
-    /// steps where Newton does not halve the error (default).
+    /// steps where Newton's last step cut the error by less than a fifth (default).
     NewtonKrylov,
     /// Anderson acceleration of the damped map, object-aware local problems.
     Anderson,

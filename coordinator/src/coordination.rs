@@ -5,7 +5,7 @@
 //!
 //! | method | local problems | `w` | update |
 //! |---|---|---|---|
-//! | `newton-krylov` (default) | object-aware | `(z^_oi, beta^_i)` per arm | GMRES on `(dF/dw - I) d = -e` with tangent rounds, trust radius, backtracking on `|e|`; an Anderson step where Newton did not halve the error |
+//! | `newton-krylov` (default) | object-aware | `(z^_oi, beta^_i)` per arm | GMRES on `(dF/dw - I) d = -e` with tangent rounds, trust radius, backtracking on `|e|`; an Anderson step where Newton's last step cut the error by less than a fifth |
 //! | `anderson` | object-aware | same | Anderson(depth) on `G(w) = w + omega e(w)`, `omega = 1/n` |
 //! | `relaxation` | object-aware | same | `w <- w + omega e` |
 //! | `paper` | price-only, prices 0 | `(r^, z^_oi)` | `w <- w + omega e` (the interaction-prediction iteration with prices fixed at zero) |
@@ -629,7 +629,14 @@ pub fn coordinate_from(
             Some(r) => r,
             None => {
                 inner_rounds += 1;
-                solve_round(problem, &layout, &mut builder, transport, &w, &mut rounds)?
+                match solve_round(problem, &layout, &mut builder, transport, &w, &mut rounds) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        reason = divergence(e)?;
+                        status = CoordinationStatus::Diverged;
+                        break;
+                    }
+                }
             }
         };
         // F(w).
@@ -674,9 +681,9 @@ pub fn coordinate_from(
         let w_new = match method {
             Method::Anderson { .. } => anderson.next(&w, &g, &scale),
             Method::NewtonKrylov { .. }
-                if last_residual.is_some_and(|last| scaled_norm(&e, &scale) > 0.5 * last) =>
+                if last_residual.is_some_and(|last| scaled_norm(&e, &scale) > ANDERSON_SWITCH * last) =>
             {
-                // Newton did not halve the error: an Anderson step (whose history holds
+                // Newton's last step cut the error by less than a fifth: an Anderson step (whose history holds
                 // every iterate, Newton's included) for this iteration.
                 last_residual = Some(scaled_norm(&e, &scale));
                 anderson.next(
@@ -707,7 +714,15 @@ pub fn coordinate_from(
                     forcing,
                     &mut radius,
                     &mut rounds,
-                )?;
+                );
+                let step = match step {
+                    Ok(step) => step,
+                    Err(e) => {
+                        reason = divergence(e)?;
+                        status = CoordinationStatus::Diverged;
+                        break;
+                    }
+                };
                 inner_rounds += step.rounds;
                 pending = step.responses;
                 step.w
@@ -716,7 +731,14 @@ pub fn coordinate_from(
         };
         let step = sq(&w_new.iter().zip(&w).map(|(a, b)| a - b).collect::<Vec<_>>()).sqrt()
             / sq(&w).sqrt().max(1.0);
-        let (cost, _) = coupled_trajectory(problem, &torques)?;
+        let cost = match coupled_trajectory(problem, &torques) {
+            Ok((cost, _)) => cost,
+            Err(e) => {
+                reason = divergence(Error::Core(e))?;
+                status = CoordinationStatus::Diverged;
+                break;
+            }
+        };
         let local_ok = responses
             .iter()
             .all(|r| r.report.status == SolveStatus::Converged);
@@ -800,6 +822,16 @@ pub fn coordinate_from(
         trajectory,
         seconds: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// A subsystem answered with non-finite numbers (or its local solve diverged): the run
+/// has diverged, which is an outcome, not an error; anything else stays an error.
+fn divergence(e: Error) -> Result<String> {
+    match e {
+        Error::NonFinite { .. } | Error::Core(subsystem_node::Error::NonFinite(_)) => Ok(e.to_string()),
+        Error::Local { source: subsystem_node::Error::NonFinite(_), .. } => Ok(e.to_string()),
+        other => Err(other),
+    }
 }
 
 /// One solve round at `w`: builds every subsystem's predictions, exchanges, checks.
@@ -959,6 +991,11 @@ fn gmres(
     }
     Ok((x, k))
 }
+
+/// Newton–Krylov takes an Anderson step in an iteration whose error is more than this
+/// fraction of the previous one (measured: 0.5 and 0.8 both converge on dual-arm and
+/// ring-4/8/16, 0.8 in fewer iterations; 0.9 lets ring-8 crawl for 50 iterations).
+const ANDERSON_SWITCH: f64 = 0.8;
 
 /// Starting trust radius of Newton–Krylov on the relative step `|d| / max(|w|, 1)`.
 const START_RADIUS: f64 = 0.1;

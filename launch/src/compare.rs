@@ -91,7 +91,25 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
                 max_seconds: args.max_seconds,
                 ..CoordinationOptions::default()
             };
-            let r = coordinate(&problem, &mut transport, &options)?;
+            let r = match coordinate(&problem, &mut transport, &options) {
+                Ok(r) => r,
+                Err(e) => {
+                    // A method that cannot run on a scenario is a row, not the end of the table.
+                    rows.push(Row {
+                        scenario: scenario.name.clone(),
+                        method: method.name().into(),
+                        status: format!("error: {e}"),
+                        outer_iterations: 0,
+                        inner_rounds: 0,
+                        iterations_to_1e6: None,
+                        cost: f64::NAN,
+                        relative_gap: f64::NAN,
+                        max_torque_difference: f64::NAN,
+                        wall_seconds: f64::NAN,
+                    });
+                    continue;
+                }
+            };
             let gap = (r.cost.total() - central.cost.total()) / central.cost.total();
             let dtau = r
                 .torques
