@@ -686,11 +686,20 @@ pub fn coordinate_from(
                 // Newton's last step cut the error by less than a fifth: an Anderson step (whose history holds
                 // every iterate, Newton's included) for this iteration.
                 last_residual = Some(scaled_norm(&e, &scale));
-                anderson.next(
+                let mut next = anderson.next(
                     &w,
                     &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
                     &scale,
-                )
+                );
+                // The trust radius holds for this step too.
+                let cap = radius * sq(&w).sqrt().max(1.0);
+                let d: f64 = next.iter().zip(&w).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+                if d > cap {
+                    for (n, o) in next.iter_mut().zip(&w) {
+                        *n = o + (*n - o) * cap / d;
+                    }
+                }
+                next
             }
             Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
                 let residual = scaled_norm(&e, &scale);
@@ -1001,7 +1010,7 @@ const ANDERSON_SWITCH: f64 = 0.8;
 const START_RADIUS: f64 = 0.1;
 const MIN_RADIUS: f64 = 1e-3;
 const MAX_RADIUS: f64 = 1.0;
-const GROWTH: f64 = 1.25;
+const GROWTH: f64 = 2.0;
 
 /// One globalised Newton–Krylov update: GMRES on the scaled system
 /// `S (dF/dw - I) S^-1 d~ = -S e` to relative accuracy `forcing`, then backtracking on
@@ -1061,8 +1070,8 @@ fn newton_krylov_step(
             "newton-krylov line search"
         );
         if n_trial.is_finite() && (n_trial <= (1.0 - 1e-4 * t) * e_norm || e_norm <= 1e-300) {
-            // The trust radius on the relative step grows after full, capped steps that
-            // paid off and shrinks after backtracking.
+            // The trust radius on the relative step doubles after full, capped steps that
+            // paid off and halves after backtracking.
             if t == 1.0 && capped && n_trial <= 0.9 * e_norm {
                 *radius = (*radius * GROWTH).min(MAX_RADIUS);
             } else if t < 1.0 {

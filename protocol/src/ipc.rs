@@ -470,6 +470,32 @@ fn reap_dead_nodes(config: &Config) -> Vec<String> {
     dead
 }
 
+/// Names of the run's iceoryx2 nodes whose process is alive.
+fn alive_node_names(config: &Config) -> Vec<String> {
+    let mut alive = Vec::new();
+    let listed = Node::<Svc>::list(config, |state| {
+        if let NodeState::Alive(view) = state {
+            if let Some(d) = view.details().as_ref() {
+                alive.push(d.name().as_str().to_owned());
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        warn!(error = ?e, "could not list iceoryx2 nodes");
+    }
+    alive
+}
+
+/// The iceoryx2 node names of the run that belong to live processes (`coordinator`,
+/// `arm-1`, ..., `object`). Dead ones are reaped first. A coordinator uses it to refuse a
+/// run id that is already in use.
+pub fn live_nodes(run: &RunId) -> Vec<String> {
+    let config = run_config(run);
+    reap_dead_nodes(&config);
+    alive_node_names(&config)
+}
+
 // ---------------------------------------------------------------------------------------
 // Received messages (zero-copy: they hold the shared-memory sample).
 
@@ -547,6 +573,15 @@ pub enum RoundOutcome {
     },
     /// SIGINT or SIGTERM arrived.
     Interrupted,
+}
+
+/// What a wait for registrations does when a node process of the run dies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnDeath {
+    /// Return `Err(NodeDied)` at once.
+    Fail,
+    /// Forget the dead process and wait for a replacement (a supervisor restarts it).
+    Wait,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -666,11 +701,35 @@ impl CoordinatorLink {
     /// and subsystem. `Err(RegistrationTimeout)` names the missing ones; a dead node gives
     /// `Err(NodeDied)`, a signal `Err(Interrupted)`.
     pub fn wait_registrations(&self, deadline: Instant) -> Result<Vec<Register>, ProtocolError> {
-        let mut got: Vec<Option<Register>> = vec![None; self.ports.len()];
+        self.wait_registrations_of(&self.subsystems(), deadline, OnDeath::Fail)
+    }
+
+    /// Waits for a valid `Register` of each of `subsystems` (returned in that order).
+    /// With [`OnDeath::Wait`] a node process that dies before the deadline is forgotten
+    /// (its registration, if any, dropped) and the wait goes on for a replacement: the
+    /// supervisor restarts it. Stale registrations queued before the call are consumed
+    /// like any other (the last valid one counts).
+    pub fn wait_registrations_of(
+        &self,
+        subsystems: &[SubsystemId],
+        deadline: Instant,
+        on_death: OnDeath,
+    ) -> Result<Vec<Register>, ProtocolError> {
+        let mut indices = Vec::with_capacity(subsystems.len());
+        for s in subsystems {
+            let i = self
+                .ports
+                .iter()
+                .position(|p| p.spec.subsystem == *s)
+                .ok_or(ProtocolError::UnknownSubsystem(*s))?;
+            indices.push(i);
+        }
+        let mut got: Vec<Option<Register>> = vec![None; indices.len()];
         let mut failure: Option<ProtocolError> = None;
         let waitset = new_waitset()?;
-        let mut guards = Vec::with_capacity(self.ports.len());
-        for p in &self.ports {
+        let mut guards = Vec::with_capacity(indices.len());
+        for &i in &indices {
+            let p = &self.ports[i];
             guards.push(attach(
                 &waitset,
                 &p.control_in.listener,
@@ -686,31 +745,30 @@ impl CoordinatorLink {
             }
             let now = Instant::now();
             if now >= deadline {
-                let missing = self
-                    .ports
+                let missing = subsystems
                     .iter()
                     .zip(&got)
                     .filter(|(_, r)| r.is_none())
-                    .map(|(p, _)| p.spec.subsystem)
+                    .map(|(s, _)| *s)
                     .collect();
                 return Err(ProtocolError::RegistrationTimeout { missing });
             }
             let mut reap = false;
+            let mut died: Vec<usize> = Vec::new();
             let result = waitset
                 .wait_and_process_once_with_timeout(
                     |id| {
                         if id.has_event_from(&tick) {
                             reap = true;
                         }
-                        for (i, p) in self.ports.iter().enumerate() {
-                            if !id.has_event_from(&guards[i]) {
+                        for (k, &i) in indices.iter().enumerate() {
+                            if !id.has_event_from(&guards[k]) {
                                 continue;
                             }
+                            let p = &self.ports[i];
                             let s = p.spec.subsystem;
                             match p.control_in.consume_notifications() {
-                                Ok(true) => {
-                                    failure.get_or_insert(ProtocolError::NodeDied(s));
-                                }
+                                Ok(true) => died.push(k),
                                 Ok(false) => {}
                                 Err(e) => {
                                     failure.get_or_insert(e);
@@ -726,7 +784,7 @@ impl CoordinatorLink {
                                         match msg {
                                             Ok(r) => {
                                                 info!(subsystem = %s, pid = r.pid, "node registered");
-                                                got[i] = Some(r);
+                                                got[k] = Some(r);
                                             }
                                             Err(e) => {
                                                 warn!(subsystem = %s, error = %e, "bad registration");
@@ -756,9 +814,31 @@ impl CoordinatorLink {
             ) {
                 return Err(ProtocolError::Interrupted);
             }
+            // A dead-notifier event may be late news about a process already replaced:
+            // it counts only if no live node of that subsystem is left.
+            let alive = if died.is_empty() {
+                Vec::new()
+            } else {
+                alive_node_names(self.node.config())
+            };
+            let mut dead: Vec<usize> = died
+                .into_iter()
+                .filter(|&k| !alive.contains(&subsystems[k].to_string()))
+                .collect();
             if reap {
-                if let Some(s) = self.dead_subsystems().first() {
-                    return Err(ProtocolError::NodeDied(*s));
+                for s in self.dead_subsystems() {
+                    if let Some(k) = subsystems.iter().position(|x| *x == s) {
+                        dead.push(k);
+                    }
+                }
+            }
+            for k in dead {
+                match on_death {
+                    OnDeath::Fail => return Err(ProtocolError::NodeDied(subsystems[k])),
+                    OnDeath::Wait => {
+                        got[k] = None;
+                        warn!(subsystem = %subsystems[k], "node process died; waiting for its replacement to register");
+                    }
                 }
             }
         }
