@@ -212,3 +212,16 @@ fn linear_quadratic_spring_mass_matches_riccati() {
         report.iterations
     );
 }
+
+#[test]
+fn truncated_newton_reaches_the_dense_newton_optimum() {
+    let p = Problem::new(&builtin("dual-arm").unwrap());
+    let dense = solve_centralized(&p, None, &default_options()).unwrap();
+    let options = SolverOptions { method: subsystem_node::solver::LocalMethod::TruncatedNewton, ..default_options() };
+    let truncated = solve_centralized(&p, None, &options).unwrap();
+    assert_eq!(truncated.report.status, SolveStatus::Converged, "{:?}", truncated.report);
+    let dtau = dense.torques.iter().zip(&truncated.torques).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    let gap = (truncated.cost.total() - dense.cost.total()).abs() / dense.cost.total();
+    eprintln!("truncated Newton: {} iterations, dtau {dtau:e}, gap {gap:e}", truncated.report.iterations);
+    assert!(dtau <= 1e-8 && gap <= 1e-13, "dtau {dtau:e}, gap {gap:e}");
+}

@@ -74,6 +74,9 @@ impl SolveStatus {
 pub enum LocalMethod {
     /// Newton minimisation with the exact Hessian and a line search.
     Newton,
+    /// Trust-region Newton with Hessian-vector products (truncated CG); what `Newton`
+    /// does by itself above [`DENSE_LIMIT`] decisions.
+    TruncatedNewton,
     /// Newton on the stationarity conditions (saddle points allowed).
     Stationary,
     /// The paper's fixed-step gradient method with step size `eta` and threshold `eps`
@@ -145,6 +148,11 @@ fn norm(v: &[f64]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
+/// Above this many decisions the Newton method works with Hessian-vector products
+/// (Steihaug's truncated conjugate gradients in the trust region) instead of forming
+/// and factorising the Hessian.
+pub const DENSE_LIMIT: usize = 400;
+
 /// What a solver needs of a problem: value, gradient and Hessian at a point.
 pub trait Objective {
     /// Objective at `x`; the gradient at `x` is then [`Self::last_gradient`], and the
@@ -156,6 +164,14 @@ pub trait Objective {
     fn hessian(&mut self, x: &[f64], h: &mut DMatrix<f64>);
     /// Evaluations so far (any unit the problem counts in).
     fn evaluations(&self) -> usize;
+    /// The Hessian at `x` times `v`, into `out`. The default forms the whole Hessian;
+    /// problems that can do better (a directional derivative of the gradient) should.
+    fn hessian_vector(&mut self, x: &[f64], v: &[f64], out: &mut [f64]) {
+        let mut h = DMatrix::zeros(x.len(), x.len());
+        self.hessian(x, &mut h);
+        let hv = h * DVector::from_column_slice(v);
+        out.copy_from_slice(hv.as_slice());
+    }
 }
 
 /// A cluster problem as an [`Objective`] over its feed-forward torques.
@@ -180,6 +196,12 @@ impl Objective for OcpObjective<'_> {
     fn evaluations(&self) -> usize {
         self.ocp.evaluations()
     }
+    fn hessian_vector(&mut self, x: &[f64], v: &[f64], out: &mut [f64]) {
+        let sweep = self.ocp.directional(self.problem, x, v, &crate::ocp::Exogenous::default());
+        for (o, g) in out.iter_mut().zip(sweep.gradient()) {
+            *o = g.d[0];
+        }
+    }
 }
 
 /// Solves `ocp` over `tau` (warm start in, solution out).
@@ -201,6 +223,8 @@ pub fn solve_objective(
     let start = Instant::now();
     let evals0 = obj.evaluations();
     let mut report = match options.method {
+        LocalMethod::TruncatedNewton => truncated_newton(obj, tau, options, start),
+        LocalMethod::Newton if tau.len() > DENSE_LIMIT => truncated_newton(obj, tau, options, start),
         LocalMethod::Newton => trust_region(obj, tau, options, start),
         LocalMethod::Stationary => newton(obj, tau, options, true, start),
         LocalMethod::Gradient {
@@ -602,6 +626,157 @@ fn trust_region(
         cost = obj.value_gradient(tau);
         g.copy_from_slice(obj.last_gradient());
     }
+    report.cost = cost;
+    report.gradient_norm = norm(&g);
+    if !cost.is_finite() || !report.gradient_norm.is_finite() {
+        report.status = SolveStatus::Diverged;
+    }
+    report
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Where `|z + t p| = radius`, `t >= 0`.
+fn to_boundary(z: &[f64], p: &[f64], radius: f64) -> f64 {
+    let (a, b, c) = (dot(p, p), 2.0 * dot(z, p), dot(z, z) - radius * radius);
+    if a <= 0.0 {
+        return 0.0;
+    }
+    (-b + (b * b - 4.0 * a * c).max(0.0).sqrt()) / (2.0 * a)
+}
+
+/// Steihaug–Toint conjugate gradients on the trust-region subproblem: returns the step,
+/// `H d`, and whether it stopped inside the region (an inexact Newton step).
+fn steihaug(
+    obj: &mut dyn Objective,
+    x: &[f64],
+    g: &[f64],
+    radius: f64,
+    tolerance: f64,
+    max_iterations: usize,
+) -> (Vec<f64>, Vec<f64>, bool) {
+    let n = g.len();
+    let mut z = vec![0.0; n];
+    let mut hz = vec![0.0; n];
+    let mut r = g.to_vec();
+    let mut p: Vec<f64> = g.iter().map(|v| -v).collect();
+    let mut hp = vec![0.0; n];
+    let g_norm = norm(g);
+    let mut rr = dot(&r, &r);
+    for _ in 0..max_iterations {
+        obj.hessian_vector(x, &p, &mut hp);
+        let curvature = dot(&p, &hp);
+        if curvature <= 0.0 || !curvature.is_finite() {
+            let t = to_boundary(&z, &p, radius);
+            for i in 0..n {
+                z[i] += t * p[i];
+                hz[i] += t * hp[i];
+            }
+            return (z, hz, false);
+        }
+        let alpha = rr / curvature;
+        let next: Vec<f64> = z.iter().zip(&p).map(|(a, b)| a + alpha * b).collect();
+        if norm(&next) >= radius {
+            let t = to_boundary(&z, &p, radius);
+            for i in 0..n {
+                z[i] += t * p[i];
+                hz[i] += t * hp[i];
+            }
+            return (z, hz, false);
+        }
+        z = next;
+        for i in 0..n {
+            hz[i] += alpha * hp[i];
+            r[i] += alpha * hp[i];
+        }
+        let rr_new = dot(&r, &r);
+        if rr_new.sqrt() <= tolerance * g_norm {
+            return (z, hz, true);
+        }
+        let beta = rr_new / rr;
+        rr = rr_new;
+        for i in 0..n {
+            p[i] = -r[i] + beta * p[i];
+        }
+    }
+    (z, hz, true)
+}
+
+/// Trust-region Newton with Hessian-vector products (truncated CG), for problems too
+/// large to form the Hessian; the same acceptance and stopping rules as
+/// [`trust_region`], the CG forcing term tightening as the gradient falls.
+fn truncated_newton(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOptions, start: Instant) -> SolveReport {
+    let n = tau.len();
+    let mut cost = obj.value_gradient(tau);
+    let mut g: Vec<f64> = obj.last_gradient().to_vec();
+    let g0 = norm(&g).max(1e-300);
+    let mut report = SolveReport {
+        status: SolveStatus::MaxIterations,
+        iterations: 0,
+        cost,
+        gradient_norm: norm(&g),
+        last_step: f64::NAN,
+        decrement: f64::NAN,
+        evaluations: 0,
+        seconds: 0.0,
+    };
+    let mut radius = options.trust_radius.max(1e-3) * (n as f64).sqrt();
+    let mut trial = vec![0.0; n];
+    while report.iterations < options.max_iterations {
+        if !cost.is_finite() || g.iter().any(|v| !v.is_finite()) {
+            report.status = SolveStatus::Diverged;
+            break;
+        }
+        if start.elapsed().as_secs_f64() > options.max_seconds {
+            report.status = SolveStatus::MaxTime;
+            break;
+        }
+        let forcing = (norm(&g) / g0).sqrt().clamp(1e-12, 0.1);
+        let (d, hd, interior) = steihaug(obj, tau, &g, radius, forcing, 4 * n.min(250));
+        let predicted = -(dot(&g, &d) + 0.5 * dot(&d, &hd));
+        let decrement = -dot(&g, &d);
+        report.decrement = decrement;
+        let scale = max_abs(tau).max(1.0);
+        let step_rel = max_abs(&d) / scale;
+        if interior && decrement <= options.decrement_tolerance * cost.abs().max(1.0) {
+            report.last_step = step_rel;
+            report.status = SolveStatus::Converged;
+            break;
+        }
+        for i in 0..n {
+            trial[i] = tau[i] + d[i];
+        }
+        let c_new = obj.value_gradient(&trial);
+        let actual = cost - c_new;
+        let floor = 1e-13 * cost.abs().max(1.0);
+        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor { 1.0 } else { actual / predicted };
+        report.iterations += 1;
+        report.last_step = step_rel;
+        let dn = norm(&d);
+        tracing::trace!(iteration = report.iterations, cost, c_new, ratio, radius, step = dn, interior, "truncated-Newton step");
+        if !c_new.is_finite() || ratio < 0.25 {
+            radius = 0.25 * dn;
+        } else if ratio > 0.75 && dn >= 0.99 * radius {
+            radius *= 2.0;
+        }
+        if c_new.is_finite() && ratio > 1e-4 {
+            tau.copy_from_slice(&trial);
+            cost = c_new;
+            g.copy_from_slice(obj.last_gradient());
+            if interior && step_rel <= options.step_tolerance {
+                report.status = SolveStatus::Converged;
+                break;
+            }
+        } else if radius <= 1e-14 * scale {
+            report.status = SolveStatus::Stalled;
+            break;
+        }
+    }
+    // The workspace holds the returned point.
+    cost = obj.value_gradient(tau);
+    g.copy_from_slice(obj.last_gradient());
     report.cost = cost;
     report.gradient_norm = norm(&g);
     if !cost.is_finite() || !report.gradient_norm.is_finite() {
