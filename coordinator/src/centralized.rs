@@ -13,7 +13,7 @@ use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 use subsystem_node::model::Problem;
 use subsystem_node::ocp::Ocp;
-use subsystem_node::solver::{solve, LocalMethod, SolveReport, SolverOptions};
+use subsystem_node::solver::{solve, LocalMethod, SolveReport, SolveStatus, SolverOptions};
 use subsystem_node::sweep::{Cluster, CostParts};
 use subsystem_node::trajectory::{coupled_trajectory, Trajectory};
 
@@ -136,5 +136,48 @@ pub fn solve_centralized(
         trajectory,
         conditioning,
         seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// What the centralised solver says of given torques (for example a hierarchical
+/// answer): started there, how far it moves and what it reaches.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Verification {
+    /// How the centralised solve from the given torques ended.
+    pub status: SolveStatus,
+    /// Its Newton iterations (0 or 1 at a strict local minimum).
+    pub iterations: usize,
+    /// `J` where it ended.
+    pub cost: f64,
+    /// Largest torque change from the given torques (N m).
+    pub max_torque_change: f64,
+    /// Hessian eigenvalues where it ended (up to [`CONDITIONING_LIMIT`] decisions).
+    pub conditioning: Option<Conditioning>,
+}
+
+impl Verification {
+    /// Whether the given torques are a strict local minimum of the centralised problem
+    /// to `tolerance` (N m): the solve converged without moving them, and the Hessian is
+    /// positive definite where it was formed.
+    pub fn is_local_minimum(&self, tolerance: f64) -> bool {
+        self.status == SolveStatus::Converged
+            && self.max_torque_change <= tolerance
+            && self.conditioning.is_none_or(|c| c.positive_definite())
+    }
+}
+
+/// Starts the centralised solve at `torques` and reports what it does there: at a
+/// strict local minimum it stops at once. This is how a hierarchical answer is checked
+/// when the nonconvex problem has several minima and the centralised solve from the
+/// initial guess reaches another one.
+pub fn verify(problem: &Problem, torques: &[f64]) -> subsystem_node::Result<Verification> {
+    let s = solve_centralized(problem, Some(torques), &default_options())?;
+    let max_torque_change = s.torques.iter().zip(torques).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    Ok(Verification {
+        status: s.report.status,
+        iterations: s.report.iterations,
+        cost: s.cost.total(),
+        max_torque_change,
+        conditioning: s.conditioning,
     })
 }

@@ -225,3 +225,15 @@ fn truncated_newton_reaches_the_dense_newton_optimum() {
     eprintln!("truncated Newton: {} iterations, dtau {dtau:e}, gap {gap:e}", truncated.report.iterations);
     assert!(dtau <= 1e-8 && gap <= 1e-13, "dtau {dtau:e}, gap {gap:e}");
 }
+
+#[test]
+fn verification_accepts_an_optimum_and_rejects_the_guess() {
+    let p = Problem::new(&builtin("ring-4").unwrap());
+    let sol = solve_centralized(&p, None, &default_options()).unwrap();
+    let at_optimum = coordinator::centralized::verify(&p, &sol.torques).unwrap();
+    assert!(at_optimum.is_local_minimum(1e-8), "{at_optimum:?}");
+    assert!(at_optimum.iterations <= 1, "{at_optimum:?}");
+    let guess = coordinator::centralized::initial_guess(&p);
+    let at_guess = coordinator::centralized::verify(&p, &guess).unwrap();
+    assert!(!at_guess.is_local_minimum(1e-8), "the initial guess is not a minimum: {at_guess:?}");
+}
