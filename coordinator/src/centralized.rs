@@ -172,7 +172,11 @@ impl Verification {
 /// initial guess reaches another one.
 pub fn verify(problem: &Problem, torques: &[f64]) -> subsystem_node::Result<Verification> {
     let s = solve_centralized(problem, Some(torques), &default_options())?;
-    let max_torque_change = s.torques.iter().zip(torques).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    let max_torque_change = s
+        .torques
+        .iter()
+        .zip(torques)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     Ok(Verification {
         status: s.report.status,
         iterations: s.report.iterations,

@@ -681,7 +681,8 @@ pub fn coordinate_from(
         let w_new = match method {
             Method::Anderson { .. } => anderson.next(&w, &g, &scale),
             Method::NewtonKrylov { .. }
-                if last_residual.is_some_and(|last| scaled_norm(&e, &scale) > ANDERSON_SWITCH * last) =>
+                if last_residual
+                    .is_some_and(|last| scaled_norm(&e, &scale) > ANDERSON_SWITCH * last) =>
             {
                 // Newton's last step cut the error by less than a fifth: an Anderson step (whose history holds
                 // every iterate, Newton's included) for this iteration.
@@ -693,7 +694,12 @@ pub fn coordinate_from(
                 );
                 // The trust radius holds for this step too.
                 let cap = radius * sq(&w).sqrt().max(1.0);
-                let d: f64 = next.iter().zip(&w).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+                let d: f64 = next
+                    .iter()
+                    .zip(&w)
+                    .map(|(a, b)| (a - b).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
                 if d > cap {
                     for (n, o) in next.iter_mut().zip(&w) {
                         *n = o + (*n - o) * cap / d;
@@ -837,8 +843,13 @@ pub fn coordinate_from(
 /// has diverged, which is an outcome, not an error; anything else stays an error.
 fn divergence(e: Error) -> Result<String> {
     match e {
-        Error::NonFinite { .. } | Error::Core(subsystem_node::Error::NonFinite(_)) => Ok(e.to_string()),
-        Error::Local { source: subsystem_node::Error::NonFinite(_), .. } => Ok(e.to_string()),
+        Error::NonFinite { .. } | Error::Core(subsystem_node::Error::NonFinite(_)) => {
+            Ok(e.to_string())
+        }
+        Error::Local {
+            source: subsystem_node::Error::NonFinite(_),
+            ..
+        } => Ok(e.to_string()),
         other => Err(other),
     }
 }

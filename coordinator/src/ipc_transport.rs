@@ -8,17 +8,24 @@
 //! two-vectors (`first`, `second` of the [`Request`]); responses are positions, prices,
 //! and for an arm a third sequence whose first `2N` numbers are its torques (zero-padded).
 //! This module belongs to the coordinator binary, so the library stays free of iceoryx2.
+//!
+//! Restarts (`--restarts N`, what `launch run --restart N` passes): when a node process
+//! dies during a round, the transport waits for its replacement (respawned by the
+//! supervisor) to register, sends it `Setup`, replays the last solve request the dead
+//! process had served (so that it holds the same state for tangent rounds), resends its
+//! request of the current round and keeps the answers the other nodes already gave.
 
+use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use coordinator::transport::{Request, RequestKind, Transport};
 use coordinator::{Error, Result};
-use protocol::ipc::{CoordinatorLink, NodeSpec, ReceivedResponse, RoundOutcome};
+use protocol::ipc::{CoordinatorLink, NodeSpec, OnDeath, ReceivedResponse, RoundOutcome};
 use protocol::{ProtocolError, Register, Shape, SolveStatus as WireStatus, SubsystemId};
 use subsystem_node::local::{Response, Subsystem};
 use subsystem_node::model::Problem;
 use subsystem_node::solver::{SolveReport, SolveStatus};
-use tracing::{debug, warn};
+use tracing::{debug, info, warn};
 
 /// The wire id of a core subsystem (`Arm(0)` is `arm-1`).
 pub fn wire_id(s: Subsystem) -> SubsystemId {
@@ -63,11 +70,36 @@ fn names(ids: &[SubsystemId]) -> String {
 fn culprit(e: &ProtocolError) -> String {
     match e {
         ProtocolError::ShapeMismatch { subsystem, .. }
+        | ProtocolError::InvalidFrom { subsystem, .. }
         | ProtocolError::NodeDied(subsystem)
         | ProtocolError::UnknownSubsystem(subsystem) => subsystem.to_string(),
         ProtocolError::SubsystemMismatch { expected, .. } => expected.to_string(),
         _ => "all".into(),
     }
+}
+
+/// How the transport brings back a node whose process died.
+#[derive(Debug, Clone)]
+pub struct RestartPolicy {
+    /// Restarts allowed per subsystem (0: a death ends the run).
+    pub max_per_node: u32,
+    /// How long to wait for the replacement to register.
+    pub wait: Duration,
+    /// What `Setup` carries.
+    pub scenario_toml: String,
+    /// The node settings in `Setup`.
+    pub settings: Vec<u8>,
+}
+
+/// One restart the transport went through.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Restart {
+    /// The subsystem.
+    pub subsystem: SubsystemId,
+    /// The round during which its process was found dead.
+    pub round: u64,
+    /// The pid of the replacement.
+    pub pid: u32,
 }
 
 /// [`Transport`] over a [`CoordinatorLink`]. Sends `Shutdown` to every node when told to,
@@ -82,6 +114,10 @@ pub struct Iceoryx2Transport {
     buffer: Vec<f64>,
     last_round: u64,
     shut_down: bool,
+    policy: Option<RestartPolicy>,
+    /// The last solve request (predictions) each subsystem answered or was sent.
+    last_solve: BTreeMap<SubsystemId, Vec<f64>>,
+    restarts: Vec<Restart>,
 }
 
 impl Iceoryx2Transport {
@@ -95,7 +131,21 @@ impl Iceoryx2Transport {
             buffer: Vec::with_capacity(4 * problem.samples()),
             last_round: 0,
             shut_down: false,
+            policy: None,
+            last_solve: BTreeMap::new(),
+            restarts: Vec::new(),
         }
+    }
+
+    /// Restarts dead nodes as `policy` says instead of failing the round.
+    pub fn with_restarts(mut self, policy: RestartPolicy) -> Self {
+        self.policy = (policy.max_per_node > 0).then_some(policy);
+        self
+    }
+
+    /// The restarts so far.
+    pub fn restarts(&self) -> &[Restart] {
+        &self.restarts
     }
 
     /// The link (registration and `Setup` go through it).
@@ -104,11 +154,107 @@ impl Iceoryx2Transport {
     }
 
     /// Waits until every node registered (see [`CoordinatorLink::wait_registrations`]).
+    /// With restarts allowed, a node that dies before registering is waited for again
+    /// (the supervisor respawns it).
     pub fn wait_registrations(
         &self,
         timeout: Duration,
     ) -> std::result::Result<Vec<Register>, ProtocolError> {
-        self.link.wait_registrations(Instant::now() + timeout)
+        let on_death = if self.policy.is_some() {
+            OnDeath::Wait
+        } else {
+            OnDeath::Fail
+        };
+        self.link
+            .wait_registrations_of(&self.link.subsystems(), Instant::now() + timeout, on_death)
+    }
+
+    /// Brings `dead` back during `round`: waits for its replacement to register, sends
+    /// `Setup`, replays its last solve request if it needs that state (a tangent now, or
+    /// later rounds), then sends `current` (its request of this round, if still owed).
+    fn recover(
+        &mut self,
+        dead: SubsystemId,
+        round: u64,
+        current: Option<(RequestKind, &[f64])>,
+    ) -> Result<()> {
+        let Some(policy) = self.policy.clone() else {
+            return Err(transport_error(
+                dead,
+                format!("node process died during round {round}"),
+            ));
+        };
+        let used = self.restarts.iter().filter(|r| r.subsystem == dead).count() as u32;
+        if used >= policy.max_per_node {
+            return Err(transport_error(
+                dead,
+                format!(
+                    "node process died during round {round} (restarted {used} time(s) already, the limit)"
+                ),
+            ));
+        }
+        warn!(subsystem = %dead, round, "node process died; waiting for its replacement");
+        let registered = self
+            .link
+            .wait_registrations_of(&[dead], Instant::now() + policy.wait, OnDeath::Wait)
+            .map_err(|e| {
+                transport_error(
+                    dead,
+                    format!(
+                        "waiting for the replacement of its dead process in round {round}: {e}"
+                    ),
+                )
+            })?;
+        let pid = registered.first().map_or(0, |r| r.pid);
+        self.link
+            .send_setup(dead, &policy.scenario_toml, &policy.settings)
+            .map_err(|e| transport_error(dead, format!("sending Setup after a restart: {e}")))?;
+        self.restarts.push(Restart {
+            subsystem: dead,
+            round,
+            pid,
+        });
+        info!(subsystem = %dead, round, pid, restart = used + 1, "node restarted");
+        let needs_base = !matches!(current, Some((RequestKind::Solve, _)));
+        if needs_base {
+            if let Some(base) = self.last_solve.get(&dead).cloned() {
+                // The replacement starts from round 0, so any round below the current one is
+                // fresh to it; the current request follows at `round`.
+                let replay = if current.is_some() { round - 1 } else { round };
+                self.link
+                    .send_prediction(dead, replay, &base)
+                    .map_err(|e| transport_error(dead, format!("replaying its last solve: {e}")))?;
+                match self
+                    .link
+                    .wait_responses_from(replay, &[dead], Instant::now() + self.round_timeout)
+                    .map_err(|e| transport_error(dead, format!("replaying its last solve: {e}")))?
+                {
+                    RoundOutcome::Complete(_) => debug!(subsystem = %dead, "last solve replayed"),
+                    RoundOutcome::NodesDied { .. } => {
+                        return self.recover(dead, round, current);
+                    }
+                    other => {
+                        return Err(transport_error(
+                            dead,
+                            format!("replaying its last solve after a restart: {other:?}"),
+                        ))
+                    }
+                }
+            }
+        }
+        if let Some((kind, data)) = current {
+            let sent = match kind {
+                RequestKind::Solve => self.link.send_prediction(dead, round, data),
+                RequestKind::Tangent => self.link.send_tangent(dead, round, data),
+            };
+            sent.map_err(|e| {
+                transport_error(
+                    dead,
+                    format!("resending round {round} after a restart: {e}"),
+                )
+            })?;
+        }
+        Ok(())
     }
 
     fn convert(&self, round: u64, r: &ReceivedResponse) -> Result<Response> {
@@ -121,11 +267,11 @@ impl Iceoryx2Transport {
             WireStatus::MaxIterations => SolveStatus::MaxIterations,
             WireStatus::MaxTime => SolveStatus::MaxTime,
             WireStatus::Stalled => SolveStatus::Stalled,
+            // The coordination loop reports a diverged local solve with the subsystem and
+            // the round, and writes what it had.
             WireStatus::Failed => {
-                return Err(transport_error(
-                    id,
-                    format!("its local solve failed in round {round} (see its log)"),
-                ))
+                warn!(subsystem = %id, round, "its local solve failed (see its log)");
+                SolveStatus::Diverged
             }
         };
         let seq = 2 * self.samples;
@@ -197,52 +343,94 @@ impl Transport for Iceoryx2Transport {
             })?;
         }
         self.last_round = round;
+        for (r, id) in requests.iter().zip(&ids) {
+            if r.kind == RequestKind::Solve {
+                let base = self.last_solve.entry(*id).or_default();
+                base.clear();
+                base.extend_from_slice(r.first);
+                base.extend_from_slice(r.second);
+            }
+        }
         let started = Instant::now();
-        let outcome = self
-            .link
-            .wait_responses_from(round, &ids, started + self.round_timeout)
-            .map_err(|e| {
-                transport_error(
-                    culprit(&e),
-                    format!("waiting for the responses of round {round}: {e}"),
-                )
-            })?;
-        let received = match outcome {
-            RoundOutcome::Complete(received) => received,
-            RoundOutcome::TimedOut { missing, .. } => {
-                return Err(transport_error(
-                    names(&missing),
-                    format!(
-                        "no response to round {round} within {:.1} s",
-                        self.round_timeout.as_secs_f64()
-                    ),
-                ))
+        let mut answers: Vec<Option<Response>> = ids.iter().map(|_| None).collect();
+        let mut deadline = started + self.round_timeout;
+        loop {
+            let pending: Vec<SubsystemId> = ids
+                .iter()
+                .zip(&answers)
+                .filter(|(_, a)| a.is_none())
+                .map(|(id, _)| *id)
+                .collect();
+            if pending.is_empty() {
+                break;
             }
-            RoundOutcome::NodesDied { dead, .. } => {
-                return Err(transport_error(
-                    names(&dead),
-                    format!("node process died during round {round}"),
-                ))
+            let outcome = self
+                .link
+                .wait_responses_from(round, &pending, deadline)
+                .map_err(|e| {
+                    transport_error(
+                        culprit(&e),
+                        format!("waiting for the responses of round {round}: {e}"),
+                    )
+                })?;
+            let (received, dead) = match outcome {
+                RoundOutcome::Complete(received) => (received, Vec::new()),
+                RoundOutcome::TimedOut { missing, .. } => {
+                    return Err(transport_error(
+                        names(&missing),
+                        format!(
+                            "no response to round {round} within {:.1} s (alive but not answering)",
+                            self.round_timeout.as_secs_f64()
+                        ),
+                    ))
+                }
+                RoundOutcome::NodesDied { dead, received, .. } => {
+                    if self.policy.is_none() {
+                        return Err(transport_error(
+                            names(&dead),
+                            format!("node process died during round {round}"),
+                        ));
+                    }
+                    (received, dead)
+                }
+                RoundOutcome::Interrupted => {
+                    return Err(transport_error(
+                        "all",
+                        format!("interrupted by a signal during round {round}"),
+                    ))
+                }
+            };
+            for r in &received {
+                if let Some(k) = ids.iter().position(|id| *id == r.subsystem()) {
+                    answers[k] = Some(self.convert(round, r)?);
+                }
             }
-            RoundOutcome::Interrupted => {
-                return Err(transport_error(
-                    "all",
-                    format!("interrupted by a signal during round {round}"),
-                ))
+            drop(received);
+            for d in dead {
+                let k = ids.iter().position(|id| *id == d);
+                let current = k.filter(|&k| answers[k].is_none()).map(|k| {
+                    let mut data = Vec::with_capacity(2 * seq);
+                    data.extend_from_slice(requests[k].first);
+                    data.extend_from_slice(requests[k].second);
+                    (requests[k].kind, data)
+                });
+                self.recover(
+                    d,
+                    round,
+                    current.as_ref().map(|(kind, d)| (*kind, d.as_slice())),
+                )?;
             }
-        };
+            deadline = Instant::now() + self.round_timeout;
+        }
         debug!(
             round,
             seconds = started.elapsed().as_secs_f64(),
             "round trip done"
         );
         ids.iter()
-            .map(|id| {
-                let r = received
-                    .iter()
-                    .find(|r| r.subsystem() == *id)
-                    .ok_or_else(|| transport_error(id, format!("no response in round {round}")))?;
-                self.convert(round, r)
+            .zip(answers)
+            .map(|(id, a)| {
+                a.ok_or_else(|| transport_error(id, format!("no response in round {round}")))
             })
             .collect()
     }

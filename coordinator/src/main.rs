@@ -20,13 +20,13 @@ use coordinator::centralized::{default_options, solve_centralized};
 use coordinator::coordination::{coordinate, CoordinationOptions};
 use coordinator::report::{ProcessInfo, RunResult};
 use coordinator::transport::Transport;
-use protocol::ipc::{remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
+use protocol::ipc::{live_nodes, remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
 use protocol::{ProtocolError, RunId};
 use subsystem_node::model::Problem;
 use subsystem_node::scenario::{builtin, parse_scenario, Scenario};
 use tracing::{info, warn};
 
-use crate::ipc_transport::{node_specs, Iceoryx2Transport};
+use crate::ipc_transport::{node_specs, Iceoryx2Transport, RestartPolicy};
 use subsystem_node::settings::NodeSettings;
 
 /// The coordinator of an armada run: predicts the subsystems' interactions and prices
@@ -51,9 +51,16 @@ struct Args {
     /// Seconds to wait for every node to register.
     #[arg(long, env = "ARMADA_WAIT_SECONDS", default_value_t = 60.0)]
     wait_seconds: f64,
-    /// Seconds to wait for the responses of one round.
+    /// Seconds to wait for the responses of one round (a node alive but not answering is
+    /// caught by this deadline).
     #[arg(long, env = "ARMADA_ROUND_SECONDS", default_value_t = 30.0)]
     round_seconds: f64,
+    /// Restarts allowed per node: a node process that dies is waited for (up to
+    /// --wait-seconds) to be respawned by a supervisor (`launch run --restart N`), gets
+    /// `Setup` and the current predictions again, and the run goes on. 0: a death ends
+    /// the run.
+    #[arg(long, env = "ARMADA_RESTARTS", default_value_t = 0)]
+    restarts: u32,
     /// Output folder for result.json.
     #[arg(long, default_value = "out")]
     out: PathBuf,
@@ -144,23 +151,64 @@ fn run(args: &Args) -> Result<ExitCode> {
             .max(CoordinatorOptions::default().control_max_bytes),
         ..CoordinatorOptions::default()
     };
-    let link = CoordinatorLink::create(run, &specs, &link_options)
-        .with_context(|| format!("cannot create the services of run {run}"))?;
-    let mut transport = Iceoryx2Transport::new(link, &problem, round);
+    claim_run(run)?;
+    // Services of a dead run with the same id may still be being removed (by this process's
+    // scan or a node's): retry for a short, bounded while as long as no coordinator lives.
+    let retry_until = Instant::now() + Duration::from_secs(3);
+    let link = loop {
+        match CoordinatorLink::create(run, &specs, &link_options) {
+            Ok(link) => break link,
+            Err(ProtocolError::Ipc { ref message, .. })
+                if message.contains("AlreadyExists") && Instant::now() < retry_until =>
+            {
+                std::thread::sleep(Duration::from_millis(50));
+                claim_run(run)?;
+            }
+            Err(e) => {
+                return Err(e).with_context(|| {
+                    format!(
+                        "cannot create the services of run {run} (is the run id already in use?)"
+                    )
+                })
+            }
+        }
+    };
+    let mut transport =
+        Iceoryx2Transport::new(link, &problem, round).with_restarts(RestartPolicy {
+            max_per_node: args.restarts,
+            wait,
+            scenario_toml: scenario_toml.clone(),
+            settings: settings.clone(),
+        });
     let names: Vec<String> = specs.iter().map(|s| s.subsystem.to_string()).collect();
     info!(run = %run, scenario = %scenario.name, nodes = ?names, "waiting for the nodes to register");
-    let registered = transport.wait_registrations(wait).with_context(|| {
-        format!(
-            "waiting up to {} s for the nodes of run {run} to register",
-            wait.as_secs_f64()
-        )
-    })?;
-    for spec in &specs {
-        transport
-            .link()
-            .send_setup(spec.subsystem, &scenario_toml, &settings)
-            .with_context(|| format!("sending Setup to {}", spec.subsystem))?;
-    }
+    let registered = transport
+        .wait_registrations(wait)
+        .with_context(|| {
+            format!(
+                "waiting up to {} s for the nodes of run {run} to register",
+                wait.as_secs_f64()
+            )
+        })
+        .and_then(|registered| {
+            for spec in &specs {
+                transport
+                    .link()
+                    .send_setup(spec.subsystem, &scenario_toml, &settings)
+                    .with_context(|| format!("sending Setup to {}", spec.subsystem))?;
+            }
+            Ok(registered)
+        });
+    let registered = match registered {
+        Ok(r) => r,
+        Err(e) => {
+            // Tell the nodes that did come, then remove what the run created.
+            transport.shutdown(&format!("coordinator error: {e:#}"));
+            drop(transport);
+            remove_leftovers(run, Duration::from_millis(500));
+            return Err(e);
+        }
+    };
     info!(run = %run, method = options.method.name(), "all nodes registered; coordinating");
 
     let outcome = coordinate(&problem, &mut transport, &options);
@@ -169,10 +217,14 @@ fn run(args: &Args) -> Result<ExitCode> {
         Err(e) => format!("coordinator error: {e}"),
     };
     transport.shutdown(&reason);
+    for r in transport.restarts() {
+        info!(subsystem = %r.subsystem, round = r.round, pid = r.pid, "node was restarted");
+    }
     drop(transport);
     if outcome.is_err() {
-        // The nodes got Shutdown (and a dead one was reaped): clean up before failing.
-        remove_leftovers(run);
+        // The nodes got Shutdown (and a dead one was reaped): clean up before failing. A
+        // hung node may never leave; the supervisor stops it and removes the rest.
+        remove_leftovers(run, Duration::from_millis(500));
     }
     let result = outcome.context("coordination over iceoryx2")?;
 
@@ -204,7 +256,7 @@ fn run(args: &Args) -> Result<ExitCode> {
         path = %path.display(),
         "wrote result"
     );
-    remove_leftovers(run);
+    remove_leftovers(run, Duration::from_secs(2));
     Ok(if report.converged {
         ExitCode::SUCCESS
     } else {
@@ -212,10 +264,22 @@ fn run(args: &Args) -> Result<ExitCode> {
     })
 }
 
+/// Makes sure `run` is ours: refuses it while a coordinator of the run is alive. Listing
+/// the run's nodes also reaps the dead ones of an earlier run with the same id, whose
+/// stale services would otherwise be in the way (nodes already waiting are fine).
+fn claim_run(run: &RunId) -> Result<()> {
+    if live_nodes(run).iter().any(|n| n == "coordinator") {
+        anyhow::bail!(
+            "run id {run} is already in use: a coordinator of that run is alive (pick another --run / ARMADA_RUN)"
+        );
+    }
+    Ok(())
+}
+
 /// Removes the run's shared-memory leftovers once the nodes (told to shut down) are gone;
 /// gives up quietly after a short while (the last node out, or `launch`, removes them).
-fn remove_leftovers(run: &RunId) {
-    let deadline = Instant::now() + Duration::from_secs(2);
+fn remove_leftovers(run: &RunId, patience: Duration) {
+    let deadline = Instant::now() + patience;
     loop {
         match remove_run_leftovers(run) {
             Ok(_) => return,

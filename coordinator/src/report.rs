@@ -9,6 +9,10 @@ use subsystem_node::trajectory::Trajectory;
 use crate::centralized::{CentralizedSolution, Conditioning};
 use crate::coordination::{CoordinationResult, IterationRecord};
 
+/// Above this torque difference (N m) from the centralised solution a result also
+/// carries [`RunResult::verification`].
+pub const VERIFY_ABOVE: f64 = 1e-6;
+
 /// Exit status of a run that ran to its end without converging (0 = converged, 1 = could
 /// not run, 2 = bad command line, as clap reports it).
 pub const EXIT_NOT_CONVERGED: u8 = 3;
@@ -107,6 +111,16 @@ pub struct RunResult {
     pub max_torque_difference: Option<f64>,
     /// Per arm, per interval, `[tau1, tau2]` feed-forward.
     pub torques: Vec<Vec<[f64; 2]>>,
+    /// The centralised solution's feed-forward torques in the same layout, beside a
+    /// hierarchical run (empty for the centralised solve alone, whose `torques` they
+    /// are): what the figures draw dashed.
+    #[serde(default)]
+    pub centralized_torques: Vec<Vec<[f64; 2]>>,
+    /// Where the hierarchical torques differ from the centralised solution by more than
+    /// [`VERIFY_ABOVE`]: the centralised solve started at the hierarchical torques (does
+    /// it stay, i.e. is the hierarchical answer another strict local minimum?).
+    #[serde(default)]
+    pub verification: Option<crate::centralized::Verification>,
     /// Per arm, motor torque at grid points `j = 0 .. Nf-1`.
     pub motor_torques: Vec<Vec<[f64; 2]>>,
     /// Object position at grid points `j = 0 .. Nf`.
@@ -153,6 +167,8 @@ impl RunResult {
             relative_gap: None,
             max_torque_difference: None,
             torques: per_arm(problem, tau),
+            centralized_torques: Vec::new(),
+            verification: None,
             motor_torques: traj.motor_torques.clone(),
             object_positions: traj.object_positions.clone(),
             arm_angles: traj.arm_angles.clone(),
@@ -204,7 +220,7 @@ impl RunResult {
 
     /// Adds the centralised solve beside a hierarchical result.
     pub fn with_centralized(mut self, problem: &Problem, s: &CentralizedSolution) -> Self {
-        let _ = problem;
+        self.centralized_torques = per_arm(problem, &s.torques);
         self.centralized_cost = Some(s.cost.total());
         self.relative_gap = Some((self.cost - s.cost.total()) / s.cost.total().abs().max(1e-300));
         let mine: Vec<f64> = self.torques.iter().flatten().flatten().copied().collect();
@@ -214,6 +230,13 @@ impl RunResult {
                 .fold(0.0f64, |m, (a, b)| m.max((a - b).abs())),
         );
         self.centralized = Some(s.into());
+        // The problem is nonconvex: where the two answers differ, say what the
+        // centralised solver makes of the hierarchical one.
+        if self.max_torque_difference.is_some_and(|d| d > VERIFY_ABOVE)
+            && mine.iter().all(|v| v.is_finite())
+        {
+            self.verification = crate::centralized::verify(problem, &mine).ok();
+        }
         self
     }
 

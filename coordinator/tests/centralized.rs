@@ -217,12 +217,27 @@ fn linear_quadratic_spring_mass_matches_riccati() {
 fn truncated_newton_reaches_the_dense_newton_optimum() {
     let p = Problem::new(&builtin("dual-arm").unwrap());
     let dense = solve_centralized(&p, None, &default_options()).unwrap();
-    let options = SolverOptions { method: subsystem_node::solver::LocalMethod::TruncatedNewton, ..default_options() };
+    let options = SolverOptions {
+        method: subsystem_node::solver::LocalMethod::TruncatedNewton,
+        ..default_options()
+    };
     let truncated = solve_centralized(&p, None, &options).unwrap();
-    assert_eq!(truncated.report.status, SolveStatus::Converged, "{:?}", truncated.report);
-    let dtau = dense.torques.iter().zip(&truncated.torques).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert_eq!(
+        truncated.report.status,
+        SolveStatus::Converged,
+        "{:?}",
+        truncated.report
+    );
+    let dtau = dense
+        .torques
+        .iter()
+        .zip(&truncated.torques)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     let gap = (truncated.cost.total() - dense.cost.total()).abs() / dense.cost.total();
-    eprintln!("truncated Newton: {} iterations, dtau {dtau:e}, gap {gap:e}", truncated.report.iterations);
+    eprintln!(
+        "truncated Newton: {} iterations, dtau {dtau:e}, gap {gap:e}",
+        truncated.report.iterations
+    );
     assert!(dtau <= 1e-8 && gap <= 1e-13, "dtau {dtau:e}, gap {gap:e}");
 }
 
@@ -235,5 +250,8 @@ fn verification_accepts_an_optimum_and_rejects_the_guess() {
     assert!(at_optimum.iterations <= 1, "{at_optimum:?}");
     let guess = coordinator::centralized::initial_guess(&p);
     let at_guess = coordinator::centralized::verify(&p, &guess).unwrap();
-    assert!(!at_guess.is_local_minimum(1e-8), "the initial guess is not a minimum: {at_guess:?}");
+    assert!(
+        !at_guess.is_local_minimum(1e-8),
+        "the initial guess is not a minimum: {at_guess:?}"
+    );
 }

@@ -43,6 +43,8 @@ pub enum Command {
     Centralized(CentralizedArgs),
     /// Runs the centralised solve and every method on scenarios, side by side.
     Compare(crate::compare::CompareArgs),
+    /// Removes the shared memory that dead runs left behind (never a live run's).
+    Clean(crate::clean::CleanArgs),
     /// Prints a built-in scenario as TOML (every number explicit).
     Scenario {
         /// Built-in name: dual-arm, dual-arm-paper, ring-N.
@@ -70,9 +72,14 @@ pub struct RunArgs {
     /// Where the subsystems run.
     #[arg(long, value_enum, default_value_t = TransportArg::Iceoryx2)]
     pub transport: TransportArg,
-    /// Output folder for result.json.
+    /// Output folder for result.json, the CSV files and the figures.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
+    /// One line per coordination iteration on stderr: `auto` when stderr is a terminal.
+    #[arg(long, value_enum, default_value_t = crate::progress::ProgressArg::Auto)]
+    pub progress: crate::progress::ProgressArg,
+    #[command(flatten)]
+    pub reliability: crate::processes::ReliabilityArgs,
 }
 
 /// Arguments of `launch centralized`.
@@ -87,7 +94,7 @@ pub struct CentralizedArgs {
     /// Iteration budget.
     #[arg(long)]
     pub max_iterations: Option<usize>,
-    /// Output folder for result.json.
+    /// Output folder for result.json, the CSV file and the figures.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
 }
@@ -111,6 +118,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Some(Command::Run(args)) => run_hierarchical(args, quiet),
         Some(Command::Compare(args)) => crate::compare::run(args, quiet),
+        Some(Command::Clean(args)) => crate::clean::run(args, quiet),
         None => run_hierarchical(cli.run, quiet),
     }
 }
@@ -127,7 +135,8 @@ fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
     }
     let solution = solve_centralized(&problem, None, &options).context("centralised solve")?;
     let result = RunResult::from_centralized(&problem, &solution);
-    let path = write_output(&args.out, "result.json", &result.to_json())?;
+    write_output(&args.out, "result.json", &result.to_json())?;
+    let files = crate::outputs::write_all(&result, &problem, None, &args.out)?;
     if !quiet {
         println!("scenario        {}", result.scenario);
         println!(
@@ -170,7 +179,7 @@ fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
             ((r[r.len() - 1][0] - r[0][0]).powi(2) + (r[r.len() - 1][1] - r[0][1]).powi(2)).sqrt()
         );
         println!("wall time       {:.3} s", result.wall_seconds);
-        println!("wrote           {}", path.display());
+        crate::summary::print_files(&files);
     }
     Ok(if result.converged {
         ExitCode::SUCCESS
@@ -180,6 +189,7 @@ fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
 }
 
 fn run_hierarchical(args: RunArgs, quiet: bool) -> Result<ExitCode> {
+    crate::progress::configure(args.progress, quiet);
     match args.transport {
         TransportArg::InProcess => run_in_process(args, quiet),
         TransportArg::Iceoryx2 => crate::processes::run(args, quiet),
@@ -198,9 +208,7 @@ fn run_in_process(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let report =
         RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
     let path = write_output(&args.out, "result.json", &report.to_json())?;
-    if !quiet {
-        crate::summary::print(&report, &path);
-    }
+    crate::outputs::finish(&report, &path, &problem, options.tolerance, quiet)?;
     Ok(if report.converged {
         ExitCode::SUCCESS
     } else {

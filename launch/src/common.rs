@@ -5,15 +5,22 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use subsystem_node::scenario::{builtin, parse_scenario, Scenario};
 
-/// Logging to stderr, level from `RUST_LOG` (default `warn`, or `error` with `--quiet`).
+/// Logging to stderr, level from `RUST_LOG` (default `warn`, or `error` with `--quiet`),
+/// beside the progress lines of in-process runs (`crate::progress`, its own filter).
 pub fn init_tracing(quiet: bool) {
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    use tracing_subscriber::Layer;
     let default = if quiet { "error" } else { "warn" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let log = tracing_subscriber::fmt::layer()
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_writer(std::io::stderr)
+        .with_filter(filter);
+    let _ = tracing_subscriber::registry()
+        .with(log)
+        .with(crate::progress::layer())
         .try_init();
 }
 

@@ -3,10 +3,14 @@
 //!
 //! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
 
+mod clean;
 mod cli;
 mod common;
 mod compare;
+mod figures;
+mod outputs;
 mod processes;
+mod progress;
 mod summary;
 
 use std::process::ExitCode;

@@ -7,6 +7,10 @@
 //! channel; the main thread waits on it with a deadline (a 1 s backstop re-checks every
 //! child). When a child fails, or on a signal, every child gets SIGTERM and, after a grace
 //! period, SIGKILL.
+//!
+//! With `--restart N` a node that dies while the coordinator is still up is respawned (up
+//! to `N` times per node, with `ARMADA_INCARNATION` = its restart count); the coordinator,
+//! started with `--restarts N`, waits for it, re-sends `Setup` and the current predictions.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::path::{Path, PathBuf};
@@ -25,6 +29,15 @@ use subsystem_node::model::Problem;
 use tracing::{debug, info, warn};
 
 use crate::cli::RunArgs;
+
+/// The reliability options of `launch run` (flattened into its arguments).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ReliabilityArgs {
+    /// Respawn a node whose process dies, up to this many times per node; the run goes on
+    /// from the current round (0: a dead node ends the run).
+    #[arg(long, default_value_t = 0)]
+    pub restart: u32,
+}
 use crate::common::load_scenario;
 
 /// Time the coordinator gets to notice a failed node and say so before everybody is
@@ -85,6 +98,9 @@ fn pipe_reader(
                 Ok(0) | Err(_) => break,
                 Ok(_) => {
                     let text = String::from_utf8_lossy(&line);
+                    if crate::progress::consumed(&name, &text) {
+                        continue;
+                    }
                     // Never panic on a closed stderr: keep draining so the child never
                     // blocks on a full pipe.
                     let _ = writeln!(
@@ -150,6 +166,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let coordinator_bin = binary("coordinator")?;
     let node_bin = binary("subsystem-node")?;
     let run = RunId::fresh();
+    let max_restarts = args.reliability.restart;
     let mut names: Vec<String> = (1..=problem.arm_count())
         .map(|i| format!("arm-{i}"))
         .collect();
@@ -186,21 +203,32 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
             .arg("--out")
             .arg(&args.out)
             .env("ARMADA_RUN", run.as_str())
-            .env("RUST_LOG", &rust_log);
+            .env("ARMADA_RESTARTS", max_restarts.to_string())
+            .env("RUST_LOG", crate::progress::coordinator_log(&rust_log));
         procs.push(spawn("coordinator", c, 0, &tx)?);
         for name in &names {
-            let mut c = Command::new(&node_bin);
-            c.env("ARMADA_RUN", run.as_str())
-                .env("ARMADA_SUBSYSTEM", name)
-                .env("RUST_LOG", &rust_log);
+            let c = node_command(&node_bin, &run, name, &rust_log, 0);
             let index = procs.len();
             procs.push(spawn(name, c, index, &tx)?);
         }
         Ok(())
     })();
-    drop(tx);
 
-    let supervised = supervise(&mut procs, &rx, spawned.is_err());
+    let mut respawn = Respawn {
+        node_bin: node_bin.clone(),
+        run: run.clone(),
+        rust_log: rust_log.clone(),
+        max: max_restarts,
+        used: vec![0; procs.len()],
+        done: Vec::new(),
+        retired: Vec::new(),
+        tx,
+    };
+    let supervised = supervise(&mut procs, &rx, spawned.is_err(), &mut respawn);
+    drop(respawn.tx);
+    for r in respawn.retired.drain(..) {
+        let _ = r.join();
+    }
     signal_handle.close();
     let _ = signal_thread.join();
     for p in &mut procs {
@@ -249,8 +277,9 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     }
     let path = args.out.join("result.json");
     let result = read_result(&path)?;
-    if !quiet {
-        crate::summary::print(&result, &path);
+    crate::outputs::finish(&result, &path, &problem, options.tolerance, quiet)?;
+    if !quiet && !respawn.done.is_empty() {
+        println!("restarted       {}", respawn.done.join("; "));
     }
     Ok(if code == Some(0) {
         ExitCode::SUCCESS
@@ -265,16 +294,93 @@ fn read_result(path: &Path) -> Result<RunResult> {
     serde_json::from_str(&text).with_context(|| format!("cannot parse {}", path.display()))
 }
 
-/// Waits until every child has exited; stops them all when one fails or on a signal.
-/// Returns the signal that interrupted the run, if any.
-fn supervise(procs: &mut [Proc], rx: &mpsc::Receiver<Event>, stop_now: bool) -> Option<i32> {
+/// The command of node `name`; `incarnation` counts its restarts.
+fn node_command(
+    node_bin: &Path,
+    run: &RunId,
+    name: &str,
+    rust_log: &str,
+    incarnation: u32,
+) -> Command {
+    let mut c = Command::new(node_bin);
+    c.env("ARMADA_RUN", run.as_str())
+        .env("ARMADA_SUBSYSTEM", name)
+        .env("ARMADA_INCARNATION", incarnation.to_string())
+        .env("RUST_LOG", rust_log);
+    c
+}
+
+/// What the supervisor needs to respawn dead nodes.
+#[derive(Debug)]
+struct Respawn {
+    node_bin: PathBuf,
+    run: RunId,
+    rust_log: String,
+    /// Restarts allowed per node.
+    max: u32,
+    /// Restarts used, per process index.
+    used: Vec<u32>,
+    /// What was restarted, for the summary.
+    done: Vec<String>,
+    /// Pipe readers of replaced processes.
+    retired: Vec<JoinHandle<()>>,
+    tx: Sender<Event>,
+}
+
+impl Respawn {
+    /// Respawns node `i` if it may be; `true` if it did.
+    fn try_respawn(&mut self, procs: &mut [Proc], i: usize) -> bool {
+        if i == 0 || self.used[i] >= self.max || procs[0].status.is_some() {
+            return false;
+        }
+        let how = procs[i].status.map(describe).unwrap_or_default();
+        let name = procs[i].name.clone();
+        let old_pid = procs[i].child.id();
+        self.used[i] += 1;
+        let c = node_command(
+            &self.node_bin,
+            &self.run,
+            &name,
+            &self.rust_log,
+            self.used[i],
+        );
+        match spawn(&name, c, i, &self.tx) {
+            Ok(mut fresh) => {
+                let new_pid = fresh.child.id();
+                warn!(process = %name, %how, old_pid, new_pid, restart = self.used[i], "node died; respawned it");
+                std::mem::swap(&mut procs[i], &mut fresh);
+                self.retired.append(&mut fresh.readers);
+                self.done.push(format!(
+                    "{name} (ended with {how}; restart {} of {}, pid {old_pid} -> {new_pid})",
+                    self.used[i], self.max
+                ));
+                true
+            }
+            Err(e) => {
+                warn!(process = %name, error = %e, "could not respawn");
+                false
+            }
+        }
+    }
+}
+
+/// Waits until every child has exited; stops them all when one fails or on a signal
+/// (a dead node is respawned instead while `respawn` allows). Returns the signal that
+/// interrupted the run, if any.
+fn supervise(
+    procs: &mut [Proc],
+    rx: &mpsc::Receiver<Event>,
+    stop_now: bool,
+    respawn: &mut Respawn,
+) -> Option<i32> {
     let mut interrupted = None;
     let mut term_at: Option<Instant> = stop_now.then(Instant::now);
     let mut kill_at: Option<Instant> = None;
     loop {
         // Reap whoever exited.
         let now = Instant::now();
-        for (i, p) in procs.iter_mut().enumerate() {
+        for i in 0..procs.len() {
+            let p = &mut procs[i];
             if p.status.is_some() {
                 continue;
             }
@@ -290,7 +396,8 @@ fn supervise(procs: &mut [Proc], rx: &mpsc::Receiver<Event>, stop_now: bool) -> 
                 } else {
                     FAILURE_GRACE
                 }
-            } else if status.success() {
+            } else if status.success() || (term_at.is_none() && respawn.try_respawn(procs, i)) {
+                // A clean exit, or a dead node respawned.
                 continue;
             } else {
                 FAILURE_GRACE

@@ -1,11 +1,11 @@
 //! The closing summary of a hierarchical run.
 
-use std::path::Path;
+use std::path::PathBuf;
 
 use coordinator::report::RunResult;
 
-/// Prints the summary of `r`, whose `result.json` is at `path`.
-pub fn print(r: &RunResult, path: &Path) {
+/// Prints the summary of `r`; `files` are the outputs written (`result.json` first).
+pub fn print(r: &RunResult, files: &[PathBuf]) {
     println!("scenario        {}", r.scenario);
     println!("method          {}", r.method);
     println!(
@@ -32,6 +32,21 @@ pub fn print(r: &RunResult, path: &Path) {
     if let Some(d) = r.max_torque_difference {
         println!("max |dtau|      {d:.3e} N m (feed-forward, vs centralised)");
     }
+    if let Some(v) = &r.verification {
+        if v.is_local_minimum(1e-6) {
+            println!(
+                "verification    the centralised solve started at the hierarchical torques stays there ({} iterations, torques move {:.1e} N m{}): another local minimum of this nonconvex problem",
+                v.iterations,
+                v.max_torque_change,
+                v.conditioning.map(|c| format!(", Hessian eigenvalues {:.3e} .. {:.3e}", c.min_eigenvalue, c.max_eigenvalue)).unwrap_or_default()
+            );
+        } else {
+            println!(
+                "verification    the centralised solve started at the hierarchical torques moves them by {:.3e} N m to J = {:.6} ({:?}): not a local minimum",
+                v.max_torque_change, v.cost, v.status
+            );
+        }
+    }
     if r.method == "paper" {
         println!("note            the paper's scheme holds the prices at zero: its consistent point is not the optimum");
     }
@@ -44,5 +59,26 @@ pub fn print(r: &RunResult, path: &Path) {
         println!("processes       {}", names.join(", "));
     }
     println!("wall time       {:.3} s", r.wall_seconds);
-    println!("wrote           {}", path.display());
+    print_files(files);
+}
+
+/// Prints where the files are: the folder, then the file names.
+pub fn print_files(files: &[PathBuf]) {
+    let Some(first) = files.first() else {
+        return;
+    };
+    let dir = first
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .map(|d| d.display().to_string())
+        .unwrap_or_else(|| ".".into());
+    println!("wrote           {dir}/");
+    let names: Vec<String> = files
+        .iter()
+        .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
+        .collect();
+    // A few names per line, so that the list stays readable in 80 columns.
+    for chunk in names.chunks(4) {
+        println!("                {}", chunk.join("  "));
+    }
 }

@@ -140,6 +140,17 @@ pub enum ProtocolError {
         claimed: SubsystemId,
     },
 
+    /// A message from `subsystem` failed a check (version, kind, shape, length, status,
+    /// registration); `source` says which. Returned by the coordinator's waits so that the
+    /// error names the sender.
+    #[error("invalid message from {subsystem}: {source}")]
+    InvalidFrom {
+        /// The sender (the channel the message came on).
+        subsystem: SubsystemId,
+        /// The failed check.
+        source: Box<ProtocolError>,
+    },
+
     /// A link was asked about a subsystem it was not created for.
     #[error("subsystem {0} is not part of this run")]
     UnknownSubsystem(SubsystemId),

@@ -9,9 +9,15 @@
 //! Start order: the coordinator ([`CoordinatorLink::create`]) creates every service and all
 //! of its own ports; the `control_to_coordinator` event service of a subsystem is created
 //! last. A node ([`NodeLink::open`]) opens its services in the same order, retrying a missing
-//! service every `retry_period` (default 50 ms) until its deadline; since it opens that event
-//! service last, all coordinator ports exist once it succeeds, and its `Register` cannot be
-//! lost. Either process may start first; nobody spins.
+//! service every `retry_period` (default 50 ms) until its deadline. The coordinator creates
+//! each receiving service's subscriber before its event service, and a node opens the event
+//! service last, so a node's `Register` always finds the subscriber (its notification may
+//! come before the listener exists: the registration wait drains every port on each wake-up
+//! and once before waiting). Either process may start first; nobody spins.
+//!
+//! Liveness is per process: the coordinator remembers the pid each node registered with,
+//! so a replacement of a dead node (restart) is never taken for the dead one, and a death
+//! is noticed whoever reaped the dead node first.
 //!
 //! Liveness: every wait also wakes every `liveness_period` (default 200 ms) to list the
 //! run's iceoryx2 nodes; a dead node (its process is gone) is reported by name (iceoryx2 node
@@ -268,14 +274,31 @@ where
     T: Elem,
     H: Hdr,
 {
+    // The subscriber exists before the event service does: a peer that can open the
+    // event service (it opens it last) never publishes into a service without our
+    // subscriber, so its first message cannot be lost. Its first notification can still
+    // come before our listener exists; the waits therefore also drain without one.
     let iox = iox_name(name)?;
     let pubsub = pubsub_builder::<T, H>(node, &iox)
         .create()
         .map_err(|e| ProtocolError::ipc(format!("create service {name}"), e))?;
+    let subscriber = pubsub
+        .subscriber_builder()
+        .buffer_size(BUFFER)
+        .create()
+        .map_err(|e| ProtocolError::ipc(format!("create subscriber on {name}"), e))?;
     let event = event_builder(node, &iox)
         .create()
         .map_err(|e| ProtocolError::ipc(format!("create event service {name}"), e))?;
-    rx_ports(name, &pubsub, &event)
+    let listener = event
+        .listener_builder()
+        .create()
+        .map_err(|e| ProtocolError::ipc(format!("create listener on {name}"), e))?;
+    Ok(Rx {
+        name: name.to_owned(),
+        subscriber,
+        listener,
+    })
 }
 
 fn tx_ports<T, H>(
@@ -445,55 +468,95 @@ impl Opener<'_> {
 // ---------------------------------------------------------------------------------------
 // Liveness.
 
+/// An iceoryx2 node of the run: its name and the pid of its process (0 if unknown).
+type NodeEntry = (String, u32);
+
+/// What one listing of the run's iceoryx2 nodes found.
+#[derive(Debug, Default)]
+struct Scan {
+    /// Dead nodes (their stale resources now removed).
+    dead: Vec<NodeEntry>,
+    /// Nodes whose process is alive.
+    alive: Vec<NodeEntry>,
+}
+
+impl Scan {
+    /// Whether the process `pid` registered as `name` is gone. Without a pid (not
+    /// registered yet): whether a dead node of that name was found and none is alive.
+    fn is_gone(&self, name: &str, pid: Option<u32>) -> bool {
+        match pid {
+            // The pid alone: it names the process even if its node details are unreadable.
+            Some(pid) => !self.alive.iter().any(|(_, p)| *p == pid),
+            None => {
+                self.dead.iter().any(|(n, _)| n == name)
+                    && !self.alive.iter().any(|(n, _)| n == name)
+            }
+        }
+    }
+}
+
+fn node_pid(view: &impl NodeView) -> u32 {
+    view.id()
+        .pid::<Svc>()
+        .map(|p| u32::try_from(p.value()).unwrap_or(0))
+        .unwrap_or(0)
+}
+
+/// Lists the run's iceoryx2 nodes and removes the stale resources of dead ones.
+fn scan_nodes(config: &Config) -> Scan {
+    let mut scan = Scan::default();
+    let listed = Node::<Svc>::list(config, |state| {
+        match state {
+            NodeState::Dead(view) => {
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_owned())
+                    .unwrap_or_default();
+                let pid = node_pid(&view);
+                warn!(node = %name, pid, "found dead iceoryx2 node, removing its stale resources");
+                if let Err(e) = view.try_remove_stale_resources() {
+                    warn!(node = %name, error = ?e, "could not remove stale resources");
+                }
+                scan.dead.push((name, pid));
+            }
+            NodeState::Alive(view) => {
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_owned())
+                    .unwrap_or_default();
+                scan.alive.push((name, node_pid(&view)));
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        warn!(error = ?e, "could not list iceoryx2 nodes");
+    }
+    scan
+}
+
 /// Lists the run's iceoryx2 nodes, removes the stale resources of dead ones and returns the
 /// names of the dead ones.
 fn reap_dead_nodes(config: &Config) -> Vec<String> {
-    let mut dead = Vec::new();
-    let listed = Node::<Svc>::list(config, |state| {
-        if let NodeState::Dead(view) = state {
-            let name = view
-                .details()
-                .as_ref()
-                .map(|d| d.name().as_str().to_owned())
-                .unwrap_or_default();
-            warn!(node = %name, "found dead iceoryx2 node, removing its stale resources");
-            if let Err(e) = view.try_remove_stale_resources() {
-                warn!(node = %name, error = ?e, "could not remove stale resources");
-            }
-            dead.push(name);
-        }
-        CallbackProgression::Continue
-    });
-    if let Err(e) = listed {
-        warn!(error = ?e, "could not list iceoryx2 nodes");
-    }
-    dead
-}
-
-/// Names of the run's iceoryx2 nodes whose process is alive.
-fn alive_node_names(config: &Config) -> Vec<String> {
-    let mut alive = Vec::new();
-    let listed = Node::<Svc>::list(config, |state| {
-        if let NodeState::Alive(view) = state {
-            if let Some(d) = view.details().as_ref() {
-                alive.push(d.name().as_str().to_owned());
-            }
-        }
-        CallbackProgression::Continue
-    });
-    if let Err(e) = listed {
-        warn!(error = ?e, "could not list iceoryx2 nodes");
-    }
-    alive
+    scan_nodes(config)
+        .dead
+        .into_iter()
+        .map(|(n, _)| n)
+        .collect()
 }
 
 /// The iceoryx2 node names of the run that belong to live processes (`coordinator`,
 /// `arm-1`, ..., `object`). Dead ones are reaped first. A coordinator uses it to refuse a
 /// run id that is already in use.
 pub fn live_nodes(run: &RunId) -> Vec<String> {
-    let config = run_config(run);
-    reap_dead_nodes(&config);
-    alive_node_names(&config)
+    scan_nodes(&run_config(run))
+        .alive
+        .into_iter()
+        .map(|(n, _)| n)
+        .collect()
 }
 
 // ---------------------------------------------------------------------------------------
@@ -570,6 +633,8 @@ pub enum RoundOutcome {
         dead: Vec<SubsystemId>,
         /// Subsystems that have not answered (including the dead ones).
         missing: Vec<SubsystemId>,
+        /// Valid responses that did arrive (a restarting coordinator keeps them).
+        received: Vec<ReceivedResponse>,
     },
     /// SIGINT or SIGTERM arrived.
     Interrupted,
@@ -604,6 +669,9 @@ pub struct CoordinatorLink {
     nonce: u64,
     options: CoordinatorOptions,
     ports: Vec<CoordinatorPorts>,
+    /// The pid each subsystem registered with (liveness is checked per process, so a
+    /// replacement of a dead node is not mistaken for it).
+    pids: std::cell::RefCell<Vec<Option<u32>>>,
     // Dropped last: ports before the node that owns them.
     node: Node<Svc>,
 }
@@ -655,6 +723,7 @@ impl CoordinatorLink {
             run: run.clone(),
             nonce,
             options: *options,
+            pids: std::cell::RefCell::new(vec![None; ports.len()]),
             ports,
             node,
         })
@@ -739,8 +808,9 @@ impl CoordinatorLink {
         let tick = waitset
             .attach_interval(self.options.liveness_period)
             .map_err(|e| ProtocolError::ipc("attach liveness interval", e))?;
+        let mut first_pass = true;
         loop {
-            if got.iter().all(Option::is_some) {
+            if got.iter().all(Option::is_some) && !first_pass {
                 return Ok(got.into_iter().flatten().collect());
             }
             let now = Instant::now();
@@ -755,77 +825,89 @@ impl CoordinatorLink {
             }
             let mut reap = false;
             let mut died: Vec<usize> = Vec::new();
-            let result = waitset
-                .wait_and_process_once_with_timeout(
-                    |id| {
-                        if id.has_event_from(&tick) {
-                            reap = true;
-                        }
-                        for (k, &i) in indices.iter().enumerate() {
-                            if !id.has_event_from(&guards[k]) {
-                                continue;
-                            }
-                            let p = &self.ports[i];
-                            let s = p.spec.subsystem;
-                            match p.control_in.consume_notifications() {
-                                Ok(true) => died.push(k),
-                                Ok(false) => {}
-                                Err(e) => {
-                                    failure.get_or_insert(e);
+            let mut notified = vec![false; indices.len()];
+            let result = if first_pass {
+                // Drain once before any wait: a registration whose notification came before
+                // our listener existed is already in the subscriber.
+                first_pass = false;
+                None
+            } else {
+                Some(
+                    waitset
+                        .wait_and_process_once_with_timeout(
+                            |id| {
+                                if id.has_event_from(&tick) {
+                                    reap = true;
                                 }
-                            }
-                            loop {
-                                match p.control_in.receive() {
-                                    Ok(Some(sample)) => {
-                                        let msg = ControlToCoordinator::decode(sample.payload())
-                                            .and_then(|ControlToCoordinator::Register(r)| {
-                                                r.validate(s).map(|()| r)
-                                            });
-                                        match msg {
-                                            Ok(r) => {
-                                                info!(subsystem = %s, pid = r.pid, "node registered");
-                                                got[k] = Some(r);
-                                            }
-                                            Err(e) => {
-                                                warn!(subsystem = %s, error = %e, "bad registration");
-                                                failure.get_or_insert(e);
-                                            }
-                                        }
-                                    }
-                                    Ok(None) => break,
-                                    Err(e) => {
-                                        failure.get_or_insert(e);
-                                        break;
+                                for (k, g) in guards.iter().enumerate() {
+                                    if id.has_event_from(g) {
+                                        notified[k] = true;
                                     }
                                 }
-                            }
-                        }
-                        CallbackProgression::Continue
-                    },
-                    deadline.saturating_duration_since(now),
+                                CallbackProgression::Continue
+                            },
+                            deadline.saturating_duration_since(now),
+                        )
+                        .map_err(|e| ProtocolError::ipc("wait for registrations", e))?,
                 )
-                .map_err(|e| ProtocolError::ipc("wait for registrations", e))?;
+            };
+            for (k, &i) in indices.iter().enumerate() {
+                let p = &self.ports[i];
+                let s = p.spec.subsystem;
+                if notified[k] {
+                    // Consume the notification first, then drain: otherwise the WaitSet
+                    // fires again at once, forever.
+                    match p.control_in.consume_notifications() {
+                        Ok(true) => died.push(k),
+                        Ok(false) => {}
+                        Err(e) => {
+                            failure.get_or_insert(e);
+                        }
+                    }
+                }
+                // Every port, notified or not (cheap; see `create_rx`).
+                loop {
+                    match p.control_in.receive() {
+                        Ok(Some(sample)) => {
+                            let msg = ControlToCoordinator::decode(sample.payload()).and_then(
+                                |ControlToCoordinator::Register(r)| r.validate(s).map(|()| r),
+                            );
+                            match msg {
+                                Ok(r) => {
+                                    info!(subsystem = %s, pid = r.pid, "node registered");
+                                    self.pids.borrow_mut()[i] = Some(r.pid);
+                                    got[k] = Some(r);
+                                }
+                                Err(e) => {
+                                    warn!(subsystem = %s, error = %e, "bad registration");
+                                    failure.get_or_insert(ProtocolError::InvalidFrom {
+                                        subsystem: s,
+                                        source: Box::new(e),
+                                    });
+                                }
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(e) => {
+                            failure.get_or_insert(e);
+                            break;
+                        }
+                    }
+                }
+            }
             if let Some(e) = failure.take() {
                 return Err(e);
             }
             if matches!(
                 result,
-                WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
+                Some(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest)
             ) {
                 return Err(ProtocolError::Interrupted);
             }
-            // A dead-notifier event may be late news about a process already replaced:
-            // it counts only if no live node of that subsystem is left.
-            let alive = if died.is_empty() {
-                Vec::new()
-            } else {
-                alive_node_names(self.node.config())
-            };
-            let mut dead: Vec<usize> = died
-                .into_iter()
-                .filter(|&k| !alive.contains(&subsystems[k].to_string()))
-                .collect();
-            if reap {
+            // A dead-notifier event may be late news about a process already replaced: the
+            // scan decides, per registered process.
+            let mut dead: Vec<usize> = Vec::new();
+            if reap || !died.is_empty() {
                 for s in self.dead_subsystems() {
                     if let Some(k) = subsystems.iter().position(|x| *x == s) {
                         dead.push(k);
@@ -837,6 +919,7 @@ impl CoordinatorLink {
                     OnDeath::Fail => return Err(ProtocolError::NodeDied(subsystems[k])),
                     OnDeath::Wait => {
                         got[k] = None;
+                        self.pids.borrow_mut()[indices[k]] = None;
                         warn!(subsystem = %subsystems[k], "node process died; waiting for its replacement to register");
                     }
                 }
@@ -937,9 +1020,10 @@ impl CoordinatorLink {
     }
 
     /// Like [`CoordinatorLink::wait_responses`], for a round sent to `subsystems` only (e.g.
-    /// tangent rounds that skip the object). `Complete` holds their responses in link
-    /// order; a response of another subsystem for this round is logged and dropped. A node
-    /// of the run that dies is reported whether it was asked or not.
+    /// tangent rounds that skip the object, or the replay to a restarted node). `Complete`
+    /// holds their responses in link order. Only the channels of `subsystems` are read:
+    /// what the others sent stays queued for the next wait. A node of the run that dies is
+    /// reported whether it was asked or not; `NodesDied` hands back what did arrive.
     pub fn wait_responses_from(
         &self,
         round: u64,
@@ -971,8 +1055,12 @@ impl CoordinatorLink {
 
         let waitset = new_waitset()?;
         let mut guards = Vec::with_capacity(n);
-        for p in &self.ports {
-            guards.push(attach(&waitset, &p.responses.listener, &p.responses.name)?);
+        for (p, w) in self.ports.iter().zip(&wanted) {
+            guards.push(if *w {
+                Some(attach(&waitset, &p.responses.listener, &p.responses.name)?)
+            } else {
+                None
+            });
         }
         let tick = waitset
             .attach_interval(self.options.liveness_period)
@@ -995,9 +1083,11 @@ impl CoordinatorLink {
                 ));
             }
             if !dead.is_empty() {
+                let missing = missing(&slots);
                 return Ok(RoundOutcome::NodesDied {
                     dead,
-                    missing: missing(&slots),
+                    missing,
+                    received: slots.into_iter().flatten().collect(),
                 });
             }
             let now = Instant::now();
@@ -1010,6 +1100,7 @@ impl CoordinatorLink {
                 });
             }
             let mut reap = false;
+            let mut notified_dead: Vec<SubsystemId> = Vec::new();
             let result = waitset
                 .wait_and_process_once_with_timeout(
                     |id| {
@@ -1017,18 +1108,14 @@ impl CoordinatorLink {
                             reap = true;
                         }
                         for (i, p) in self.ports.iter().enumerate() {
-                            if !id.has_event_from(&guards[i]) {
+                            if !guards[i].as_ref().is_some_and(|g| id.has_event_from(g)) {
                                 continue;
                             }
                             let s = p.spec.subsystem;
                             // Consume the notification first, then drain: otherwise the
                             // WaitSet fires again at once, forever.
                             match p.responses.consume_notifications() {
-                                Ok(true) => {
-                                    if !dead.contains(&s) {
-                                        dead.push(s);
-                                    }
-                                }
+                                Ok(true) => notified_dead.push(s),
                                 Ok(false) => {}
                                 Err(e) => {
                                     failure.get_or_insert(e);
@@ -1068,7 +1155,10 @@ impl CoordinatorLink {
                                     }
                                     Err(e) => {
                                         warn!(subsystem = %s, round, error = %e, "invalid response");
-                                        failure.get_or_insert(e);
+                                        failure.get_or_insert(ProtocolError::InvalidFrom {
+                                            subsystem: s,
+                                            source: Box::new(e),
+                                        });
                                     }
                                 }
                             }
@@ -1087,7 +1177,9 @@ impl CoordinatorLink {
             ) {
                 return Ok(RoundOutcome::Interrupted);
             }
-            if reap {
+            // A dead-notifier event may be late news about a process already replaced: the
+            // scan decides, per registered process.
+            if reap || !notified_dead.is_empty() {
                 for s in self.dead_subsystems() {
                     if !dead.contains(&s) {
                         dead.push(s);
@@ -1097,12 +1189,17 @@ impl CoordinatorLink {
         }
     }
 
-    /// Reaps dead iceoryx2 nodes of the run and returns those that are subsystems of it.
+    /// Reaps dead iceoryx2 nodes of the run and returns the subsystems whose registered
+    /// process is gone (or, not registered yet, whose node was found dead), whoever
+    /// reaped them.
     pub fn dead_subsystems(&self) -> Vec<SubsystemId> {
-        reap_dead_nodes(self.node.config())
+        let scan = scan_nodes(self.node.config());
+        let pids = self.pids.borrow();
+        self.ports
             .iter()
-            .filter_map(|name| name.parse::<SubsystemId>().ok())
-            .filter(|s| self.ports.iter().any(|p| p.spec.subsystem == *s))
+            .zip(pids.iter())
+            .filter(|(p, pid)| scan.is_gone(&p.spec.subsystem.to_string(), **pid))
+            .map(|(p, _)| p.spec.subsystem)
             .collect()
     }
 }
@@ -1263,6 +1360,20 @@ impl NodeLink {
             data,
         };
         self.responses.send(response.header()?, data)
+    }
+
+    /// Sends `data` under `header` exactly as given: no check, no nonce filled in.
+    ///
+    /// Test hook only: fault-injection tests use it to play a node that sends garbage, a
+    /// foreign nonce or another protocol version, and check that the coordinator refuses
+    /// it. Production code sends with [`NodeLink::send_response`].
+    #[doc(hidden)]
+    pub fn send_raw_response(
+        &self,
+        header: ResponseHeader,
+        data: &[f64],
+    ) -> Result<(), ProtocolError> {
+        self.responses.send(header, data)
     }
 
     /// The next event, or `Ok(None)` when `deadline` passes first. Control messages come
@@ -1526,4 +1637,66 @@ pub fn remove_run_leftovers(run: &RunId) -> Result<Vec<PathBuf>, ProtocolError> 
         info!(run = %run, removed = found.len(), "removed run leftovers");
     }
     Ok(found)
+}
+
+/// The run a shared-memory or iceoryx2 file belongs to, from its name: `armada<len>_<id>_…`
+/// gives `id` (the length makes the parse unambiguous). `None` for anything else.
+pub fn run_of_file_name(name: &str) -> Option<RunId> {
+    let rest = name.strip_prefix("armada")?;
+    let digits = rest.bytes().take_while(u8::is_ascii_digit).count();
+    if digits == 0 || digits > 2 {
+        return None;
+    }
+    let len: usize = rest[..digits].parse().ok()?;
+    let rest = rest[digits..].strip_prefix('_')?;
+    let id = rest.get(..len)?;
+    rest[len..].strip_prefix('_')?;
+    let run = RunId::new(id).ok()?;
+    // Round trip: the name must start with exactly this run's prefix.
+    name.starts_with(&run.prefix()).then_some(run)
+}
+
+/// What one run has left in `/dev/shm` and iceoryx2's root folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Leftovers {
+    /// The run.
+    pub run: RunId,
+    /// Its files and directories.
+    pub paths: Vec<PathBuf>,
+    /// Time since the newest of them was modified (zero if unknown).
+    pub age: Duration,
+}
+
+/// Every run that has files in `/dev/shm` or iceoryx2's root folder, live or dead, sorted
+/// by run id. `launch clean` removes those without a live process
+/// ([`remove_run_leftovers`] checks).
+pub fn all_leftovers() -> Result<Vec<Leftovers>, ProtocolError> {
+    let root = PathBuf::from(Config::default().global.root_path().to_string());
+    let mut found = Vec::new();
+    collect_prefixed(Path::new(SHM_DIR), "armada", false, &mut found)?;
+    collect_prefixed(&root, "armada", true, &mut found)?;
+    let mut runs: std::collections::BTreeMap<RunId, Leftovers> = Default::default();
+    let now = std::time::SystemTime::now();
+    for path in found {
+        let Some(run) = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(run_of_file_name)
+        else {
+            continue;
+        };
+        let age = std::fs::symlink_metadata(&path)
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| now.duration_since(t).ok())
+            .unwrap_or_default();
+        let entry = runs.entry(run.clone()).or_insert_with(|| Leftovers {
+            run,
+            paths: Vec::new(),
+            age: Duration::MAX,
+        });
+        entry.paths.push(path);
+        entry.age = entry.age.min(age);
+    }
+    Ok(runs.into_values().collect())
 }

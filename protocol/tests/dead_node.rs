@@ -68,7 +68,7 @@ fn dead_node_is_reported() {
     let started = Instant::now();
     let deadline = started + Duration::from_secs(10);
     match link.wait_responses(1, deadline).unwrap() {
-        RoundOutcome::NodesDied { dead, missing } => {
+        RoundOutcome::NodesDied { dead, missing, .. } => {
             assert_eq!(dead, vec![arm1]);
             assert_eq!(missing, vec![arm1]);
         }

@@ -9,6 +9,9 @@
 //! `--idle-seconds` without a message.
 //!
 //! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
+//!
+//! Test hook: `ARMADA_FAULT` (see [`fault`]) makes a node misbehave on purpose so that the
+//! integration tests can check how the rest of the run copes. Unset, it changes nothing.
 
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -104,19 +107,33 @@ fn run(args: &Args) -> Result<()> {
     let wait = seconds("wait-seconds", args.wait_seconds)?;
     let idle = seconds("idle-seconds", args.idle_seconds)?;
     let (run, id) = (&args.run, args.subsystem);
-    info!(run = %run, subsystem = %id, "waiting for the coordinator's services");
+    let faults = fault::Faults::from_env(id)?;
+    info!(run = %run, subsystem = %id, incarnation = fault::incarnation(), "waiting for the coordinator's services");
     let options = NodeOptions {
         open_timeout: wait,
         ..NodeOptions::default()
     };
     // The response shape comes with `Setup`: open with a placeholder capacity and size the
     // publisher once the scenario is known.
-    let mut link = NodeLink::open(run, id, 1, &options).with_context(|| {
-        format!(
-            "{id} cannot join run {run} (is its coordinator up, and does its scenario have {id}?)"
-        )
-    })?;
-    let ended = session(&mut link, idle);
+    let mut link = match NodeLink::open(run, id, 1, &options) {
+        Ok(link) => link,
+        Err(e) => {
+            // Opening created the run's management segment: the last process out removes it.
+            match remove_run_leftovers(run) {
+                Ok(_) | Err(ProtocolError::RunStillAlive { .. }) => {}
+                Err(e) => warn!(run = %run, error = %e, "could not remove the run's leftovers"),
+            }
+            return Err(e).with_context(|| {
+                format!(
+                    "{id} cannot join run {run} (is its coordinator up, and does its scenario have {id}?)"
+                )
+            });
+        }
+    };
+    if faults.crash_after_register {
+        fault::crash(id, "after registering");
+    }
+    let ended = session(&mut link, idle, &faults);
     drop(link);
     if ended.is_err() {
         // The coordinator (which removes the run's leftovers) may be gone: the last process
@@ -252,7 +269,7 @@ fn summary(r: &Response) -> SolveSummary {
 }
 
 /// Waits for `Setup`, then serves rounds until the session ends.
-fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
+fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Result<End> {
     let id = link.subsystem();
     let mut worker = loop {
         match link
@@ -299,6 +316,10 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
                 continue;
             }
             Some(NodeEvent::CoordinatorDied) => bail!("the coordinator died (round {next_round})"),
+            Some(NodeEvent::TerminationRequested) if faults.ignore_sigterm => {
+                warn!(subsystem = %id, "fault injection: SIGTERM ignored");
+                continue;
+            }
             Some(NodeEvent::TerminationRequested) => return Ok(End::Signal),
         };
         let (prediction, tangent) =
@@ -321,6 +342,14 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
                 Err(e) => return Err(e).context("invalid prediction"),
             };
         let round = prediction.round;
+        match faults.at(round) {
+            Some(fault::Fault::Crash) => fault::crash(id, &format!("at round {round}")),
+            Some(fault::Fault::Hang) => {
+                drop(received);
+                return fault::hang(link, id, round, faults.ignore_sigterm);
+            }
+            _ => {}
+        }
         let answer = if tangent {
             worker.tangent(prediction.data)
         } else {
@@ -328,6 +357,22 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
         };
         match answer {
             Ok(summary) => {
+                if faults.any() {
+                    match fault::respond(
+                        link,
+                        faults,
+                        round,
+                        worker.response,
+                        summary,
+                        &mut worker.payload,
+                    )? {
+                        fault::Sent::Done => {
+                            next_round = round + 1;
+                            continue;
+                        }
+                        fault::Sent::Nothing => {}
+                    }
+                }
                 link.send_response(round, worker.response, summary, &worker.payload)
                     .with_context(|| format!("sending the response of round {round}"))?;
                 debug!(
@@ -359,5 +404,236 @@ fn session(link: &mut NodeLink, idle: Duration) -> Result<End> {
             }
         }
         next_round = round + 1;
+    }
+}
+
+/// Test-only fault injection: nodes that crash, hang, ignore SIGTERM or send bad messages,
+/// for the reliability tests in `tests/tests/` (in the manner of dora's
+/// `tests/fault_tolerance`).
+///
+/// `ARMADA_FAULT` is a comma-separated list of `<subsystem>=<fault>`; a node applies only
+/// the entries of its own subsystem, and none at all when `ARMADA_INCARNATION` (set by
+/// `launch run --restart` on a respawned node) is above 0, so a restarted node behaves.
+/// `K` is the coordinator's round number (from 1):
+///
+/// | fault | what the node does |
+/// |---|---|
+/// | `crash-after-register` | aborts (no cleanup, like SIGKILL) right after registering |
+/// | `crash-at-round:K` | aborts on receiving the predictions of round `K` (or later) |
+/// | `hang-at-round:K` | from round `K` on answers nothing and ignores `Shutdown` (alive but stuck; gives up after 60 s) |
+/// | `ignore-sigterm` | logs SIGINT/SIGTERM and carries on |
+/// | `garbage-at-round:K` | answers round `K` with a header whose shape is wrong |
+/// | `version-at-round:K` | answers round `K` with another protocol version |
+/// | `nan-at-round:K` | answers round `K` with NaN positions and a "converged" status |
+/// | `fail-at-round:K` | answers round `K` with the status "local solve failed" |
+/// | `short-at-round:K` | answers round `K` with one number fewer than its header promises |
+/// | `wrong-nonce` | sends, before every answer, a forged one with another nonce and NaN data |
+///
+/// Production runs never set the variable; a malformed value stops the node with an error
+/// naming it.
+mod fault {
+    use super::*;
+
+    /// The variable.
+    pub const VAR: &str = "ARMADA_FAULT";
+
+    /// One scheduled fault.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum Fault {
+        Crash,
+        Hang,
+        Garbage,
+        Version,
+        Nan,
+        Fail,
+        Short,
+    }
+
+    /// The faults of this node.
+    #[derive(Debug, Default)]
+    pub struct Faults {
+        pub crash_after_register: bool,
+        pub ignore_sigterm: bool,
+        pub wrong_nonce: bool,
+        at: Vec<(u64, Fault)>,
+    }
+
+    /// How often this node was restarted (`ARMADA_INCARNATION`, 0 when unset).
+    pub fn incarnation() -> u32 {
+        std::env::var("ARMADA_INCARNATION")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0)
+    }
+
+    impl Faults {
+        /// The faults `ARMADA_FAULT` gives `id`.
+        pub fn from_env(id: SubsystemId) -> Result<Self> {
+            let mut faults = Self::default();
+            let Ok(spec) = std::env::var(VAR) else {
+                return Ok(faults);
+            };
+            if incarnation() > 0 {
+                return Ok(faults);
+            }
+            for entry in spec.split(',').map(str::trim).filter(|e| !e.is_empty()) {
+                let (who, what) = entry.split_once('=').with_context(|| {
+                    format!("{VAR}: entry {entry:?} is not <subsystem>=<fault>")
+                })?;
+                let who: SubsystemId = who
+                    .parse()
+                    .with_context(|| format!("{VAR}: entry {entry:?}"))?;
+                if who != id {
+                    continue;
+                }
+                let (name, round) = match what.split_once(':') {
+                    Some((n, k)) => (
+                        n,
+                        Some(k.parse::<u64>().with_context(|| {
+                            format!("{VAR}: round {k:?} of {entry:?} is not a number")
+                        })?),
+                    ),
+                    None => (what, None),
+                };
+                let timed = |f| -> Result<(u64, Fault)> {
+                    Ok((
+                        round.with_context(|| format!("{VAR}: {name} needs a round: {name}:K"))?,
+                        f,
+                    ))
+                };
+                match name {
+                    "crash-after-register" => faults.crash_after_register = true,
+                    "ignore-sigterm" => faults.ignore_sigterm = true,
+                    "wrong-nonce" => faults.wrong_nonce = true,
+                    "crash-at-round" => faults.at.push(timed(Fault::Crash)?),
+                    "hang-at-round" => faults.at.push(timed(Fault::Hang)?),
+                    "garbage-at-round" => faults.at.push(timed(Fault::Garbage)?),
+                    "version-at-round" => faults.at.push(timed(Fault::Version)?),
+                    "nan-at-round" => faults.at.push(timed(Fault::Nan)?),
+                    "fail-at-round" => faults.at.push(timed(Fault::Fail)?),
+                    "short-at-round" => faults.at.push(timed(Fault::Short)?),
+                    other => bail!("{VAR}: unknown fault {other:?} in {entry:?}"),
+                }
+            }
+            if faults.any() || faults.crash_after_register {
+                warn!(subsystem = %id, faults = ?faults, "fault injection active ({VAR})");
+            }
+            Ok(faults)
+        }
+
+        /// Whether a fault changes how this node answers.
+        pub fn any(&self) -> bool {
+            self.wrong_nonce || !self.at.is_empty()
+        }
+
+        /// The fault due at `round`: crash and hang from their round on, the others at
+        /// exactly theirs.
+        pub fn at(&self, round: u64) -> Option<Fault> {
+            self.at.iter().find_map(|&(k, f)| match f {
+                Fault::Crash | Fault::Hang if round >= k => Some(f),
+                _ if round == k => Some(f),
+                _ => None,
+            })
+        }
+    }
+
+    /// Dies without any cleanup.
+    pub fn crash(id: SubsystemId, when: &str) -> ! {
+        eprintln!("subsystem-node {id}: fault injection: crashing {when}");
+        std::process::abort()
+    }
+
+    /// Alive but stuck: waits (woken by events, never spinning) and answers nothing, not
+    /// even `Shutdown`; leaves on a signal unless SIGTERM is ignored too, or after 60 s.
+    pub fn hang(
+        link: &mut NodeLink,
+        id: SubsystemId,
+        round: u64,
+        ignore_sigterm: bool,
+    ) -> Result<End> {
+        warn!(subsystem = %id, round, "fault injection: hanging");
+        // Bounded, so that a test that loses track of it leaves no process for long.
+        let until = Instant::now() + Duration::from_secs(60);
+        loop {
+            match link.wait(until) {
+                Ok(None) => bail!("fault injection: hung for 60 s, giving up"),
+                Ok(Some(NodeEvent::TerminationRequested)) if !ignore_sigterm => {
+                    return Ok(End::Signal)
+                }
+                Ok(Some(NodeEvent::TerminationRequested)) => {
+                    warn!(subsystem = %id, "fault injection: SIGTERM ignored while hanging")
+                }
+                Ok(Some(_)) => {}
+                Err(e) => {
+                    debug!(subsystem = %id, error = %e, "fault injection: error while hanging");
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+            }
+        }
+    }
+
+    /// Whether [`respond`] already sent this round's answer.
+    pub enum Sent {
+        Done,
+        Nothing,
+    }
+
+    /// Sends the bad messages due at `round`.
+    pub fn respond(
+        link: &NodeLink,
+        faults: &Faults,
+        round: u64,
+        shape: Shape,
+        summary: SolveSummary,
+        payload: &mut [f64],
+    ) -> Result<Sent> {
+        let id = link.subsystem();
+        let header = protocol::Response {
+            nonce: link.nonce().unwrap_or(0),
+            round,
+            subsystem: id,
+            shape,
+            summary,
+            data: payload,
+        }
+        .header()?;
+        if faults.wrong_nonce {
+            let forged = protocol::ResponseHeader {
+                nonce: header.nonce ^ 0x5eed_5eed_5eed_5eed,
+                ..header
+            };
+            let nan = vec![f64::NAN; payload.len()];
+            link.send_raw_response(forged, &nan)?;
+            warn!(subsystem = %id, round, "fault injection: sent a response with a wrong nonce");
+        }
+        let bad = match faults.at(round) {
+            Some(Fault::Garbage) => protocol::ResponseHeader {
+                n_sequences: header.n_sequences + 5,
+                samples: header.samples.wrapping_mul(3),
+                ..header
+            },
+            Some(Fault::Version) => protocol::ResponseHeader {
+                protocol_version: protocol::PROTOCOL_VERSION + 1,
+                ..header
+            },
+            Some(Fault::Fail) => protocol::ResponseHeader {
+                status: WireStatus::Failed.code(),
+                ..header
+            },
+            Some(Fault::Nan) => {
+                payload[..2].fill(f64::NAN);
+                header
+            }
+            Some(Fault::Short) => {
+                warn!(subsystem = %id, round, "fault injection: short answer");
+                let n = payload.len().saturating_sub(1);
+                link.send_raw_response(header, &payload[..n])?;
+                return Ok(Sent::Done);
+            }
+            _ => return Ok(Sent::Nothing),
+        };
+        warn!(subsystem = %id, round, fault = ?faults.at(round), "fault injection: bad answer");
+        link.send_raw_response(bad, payload)?;
+        Ok(Sent::Done)
     }
 }

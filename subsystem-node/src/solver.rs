@@ -197,7 +197,9 @@ impl Objective for OcpObjective<'_> {
         self.ocp.evaluations()
     }
     fn hessian_vector(&mut self, x: &[f64], v: &[f64], out: &mut [f64]) {
-        let sweep = self.ocp.directional(self.problem, x, v, &crate::ocp::Exogenous::default());
+        let sweep = self
+            .ocp
+            .directional(self.problem, x, v, &crate::ocp::Exogenous::default());
         for (o, g) in out.iter_mut().zip(sweep.gradient()) {
             *o = g.d[0];
         }
@@ -224,7 +226,9 @@ pub fn solve_objective(
     let evals0 = obj.evaluations();
     let mut report = match options.method {
         LocalMethod::TruncatedNewton => truncated_newton(obj, tau, options, start),
-        LocalMethod::Newton if tau.len() > DENSE_LIMIT => truncated_newton(obj, tau, options, start),
+        LocalMethod::Newton if tau.len() > DENSE_LIMIT => {
+            truncated_newton(obj, tau, options, start)
+        }
         LocalMethod::Newton => trust_region(obj, tau, options, start),
         LocalMethod::Stationary => newton(obj, tau, options, true, start),
         LocalMethod::Gradient {
@@ -707,7 +711,12 @@ fn steihaug(
 /// Trust-region Newton with Hessian-vector products (truncated CG), for problems too
 /// large to form the Hessian; the same acceptance and stopping rules as
 /// [`trust_region`], the CG forcing term tightening as the gradient falls.
-fn truncated_newton(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOptions, start: Instant) -> SolveReport {
+fn truncated_newton(
+    obj: &mut dyn Objective,
+    tau: &mut [f64],
+    options: &SolverOptions,
+    start: Instant,
+) -> SolveReport {
     let n = tau.len();
     let mut cost = obj.value_gradient(tau);
     let mut g: Vec<f64> = obj.last_gradient().to_vec();
@@ -751,11 +760,24 @@ fn truncated_newton(obj: &mut dyn Objective, tau: &mut [f64], options: &SolverOp
         let c_new = obj.value_gradient(&trial);
         let actual = cost - c_new;
         let floor = 1e-13 * cost.abs().max(1.0);
-        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor { 1.0 } else { actual / predicted };
+        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor {
+            1.0
+        } else {
+            actual / predicted
+        };
         report.iterations += 1;
         report.last_step = step_rel;
         let dn = norm(&d);
-        tracing::trace!(iteration = report.iterations, cost, c_new, ratio, radius, step = dn, interior, "truncated-Newton step");
+        tracing::trace!(
+            iteration = report.iterations,
+            cost,
+            c_new,
+            ratio,
+            radius,
+            step = dn,
+            interior,
+            "truncated-Newton step"
+        );
         if !c_new.is_finite() || ratio < 0.25 {
             radius = 0.25 * dn;
         } else if ratio > 0.75 && dn >= 0.99 * radius {

@@ -98,6 +98,8 @@ pub struct Proc {
     pub name: String,
     child: Child,
     lines: Arc<Mutex<Vec<String>>>,
+    /// When each line arrived (same order as `lines`).
+    times: Arc<Mutex<Vec<Instant>>>,
     events: Receiver<String>,
     status: Option<ExitStatus>,
 }
@@ -105,12 +107,16 @@ pub struct Proc {
 fn reader(
     pipe: impl Read + Send + 'static,
     lines: Arc<Mutex<Vec<String>>>,
+    times: Arc<Mutex<Vec<Instant>>>,
     tx: mpsc::Sender<String>,
 ) {
     std::thread::spawn(move || {
         for line in BufReader::new(pipe).lines() {
             let Ok(line) = line else { break };
-            lines.lock().expect("lines").push(line.clone());
+            let mut all = lines.lock().expect("lines");
+            all.push(line.clone());
+            times.lock().expect("times").push(Instant::now());
+            drop(all);
             let _ = tx.send(line);
         }
     });
@@ -127,20 +133,48 @@ impl Proc {
             .spawn()
             .unwrap_or_else(|e| panic!("cannot spawn {name}: {e}"));
         let lines = Arc::new(Mutex::new(Vec::new()));
+        let times = Arc::new(Mutex::new(Vec::new()));
         let (tx, events) = mpsc::channel();
         reader(
             child.stdout.take().expect("stdout"),
             lines.clone(),
+            times.clone(),
             tx.clone(),
         );
-        reader(child.stderr.take().expect("stderr"), lines.clone(), tx);
+        reader(
+            child.stderr.take().expect("stderr"),
+            lines.clone(),
+            times.clone(),
+            tx,
+        );
         Proc {
             name: name.to_owned(),
             child,
             lines,
+            times,
             events,
             status: None,
         }
+    }
+
+    /// When the first line containing `needle` arrived (read from the pipe), if it did.
+    pub fn line_time(&self, needle: &str) -> Option<Instant> {
+        let lines = self.lines.lock().expect("lines");
+        let times = self.times.lock().expect("times");
+        lines
+            .iter()
+            .position(|l| l.contains(needle))
+            .and_then(|i| times.get(i).copied())
+    }
+
+    /// The first line containing `needle`.
+    pub fn line(&self, needle: &str) -> Option<String> {
+        self.lines
+            .lock()
+            .expect("lines")
+            .iter()
+            .find(|l| l.contains(needle))
+            .cloned()
     }
 
     /// The OS process id.
@@ -255,6 +289,39 @@ impl Fixture {
         self.spawn(subsystem, c)
     }
 
+    /// `subsystem-node` for `subsystem` of `run` with extra environment (e.g. `ARMADA_FAULT`).
+    pub fn node_with(&mut self, run: &RunId, subsystem: &str, env: &[(&str, &str)]) -> usize {
+        let mut c = Command::new(bin("subsystem-node"));
+        c.env("ARMADA_RUN", run.as_str())
+            .env("ARMADA_SUBSYSTEM", subsystem)
+            .env("RUST_LOG", "info");
+        for (k, v) in env {
+            c.env(k, v);
+        }
+        self.spawn(subsystem, c)
+    }
+
+    /// `launch run <args> --out <out>` with extra environment; `RUST_LOG=info` (children
+    /// inherit it) unless `env` says otherwise.
+    pub fn launch_run(
+        &mut self,
+        name: &str,
+        args: &[&str],
+        out: &Path,
+        env: &[(&str, &str)],
+    ) -> usize {
+        let mut c = Command::new(bin("launch"));
+        c.arg("run")
+            .args(args)
+            .arg("--out")
+            .arg(out)
+            .env("RUST_LOG", "info");
+        for (k, v) in env {
+            c.env(k, v);
+        }
+        self.spawn(name, c)
+    }
+
     /// `coordinator` of `run` with `args`.
     pub fn coordinator(&mut self, run: &RunId, args: &[&str], out: &Path) -> usize {
         let mut c = Command::new(bin("coordinator"));
@@ -277,6 +344,25 @@ impl Fixture {
 impl Drop for Fixture {
     fn drop(&mut self) {
         let failed = std::thread::panicking();
+        // SIGTERM first, so that a `launch` stops its own children (a SIGKILLed launch
+        // would orphan them); SIGKILL whatever is left after a bounded wait.
+        let mut running = false;
+        for p in &mut self.procs {
+            if p.running() {
+                running = true;
+                let _ = Command::new("kill")
+                    .args(["-TERM", &p.pid().to_string()])
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::null())
+                    .status();
+            }
+        }
+        if running {
+            let deadline = Instant::now() + Duration::from_secs(6);
+            for p in &mut self.procs {
+                let _ = p.wait_timeout(deadline.saturating_duration_since(Instant::now()));
+            }
+        }
         for p in &mut self.procs {
             p.kill();
         }
