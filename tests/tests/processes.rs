@@ -280,3 +280,33 @@ fn a_lone_node_waits_without_burning_cpu() {
         100.0 * share
     );
 }
+
+/// The default method lands on the centralised optimum of `ring-4` as 6 processes
+/// (the coordination issue's agreement target: relative J gap <= 1e-8, torques <= 1e-6).
+#[test]
+fn launch_ring_4_as_processes_lands_on_the_centralised_optimum() {
+    let mut fx = Fixture::new();
+    let dir = fx.temp_dir("ring4");
+    let p = launch(&mut fx, "launch-ring-4", &["ring-4"], &dir);
+    let status = fx.proc(p).wait_timeout(LONG).expect("launch finishes");
+    assert_eq!(
+        status.code(),
+        Some(0),
+        "launch ring-4 converges:\n{}",
+        fx.proc(p).output()
+    );
+    let r = result(&dir);
+    assert_eq!(r["method"], "newton-krylov");
+    assert_eq!(
+        r["processes"].as_array().map(|a| a.len()),
+        Some(6),
+        "coordinator + 4 arms + object"
+    );
+    let gap = r["relative_gap"].as_f64().unwrap().abs();
+    let dtau = r["max_torque_difference"].as_f64().unwrap();
+    assert!(gap <= 1e-8, "relative J gap {gap:e}");
+    assert!(
+        dtau <= 1e-6,
+        "torques differ from the centralised ones by {dtau:e} N m"
+    );
+}
