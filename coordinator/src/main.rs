@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use coordinator::centralized::{default_options, solve_centralized};
 use coordinator::coordination::{coordinate, CoordinationOptions};
-use coordinator::report::{ProcessInfo, RunResult};
+use coordinator::report::{peak_rss_kb, ProcessInfo, RunResult};
 use coordinator::transport::Transport;
 use protocol::ipc::{live_nodes, remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
 use protocol::{ProtocolError, RunId};
@@ -61,6 +61,10 @@ struct Args {
     /// the run.
     #[arg(long, env = "ARMADA_RESTARTS", default_value_t = 0)]
     restarts: u32,
+    /// Benchmarking only: the nodes answer every request with zeros at once (the floor
+    /// of a round); the run cannot converge.
+    #[arg(long, hide = true)]
+    trivial_nodes: bool,
     /// Output folder for result.json.
     #[arg(long, default_value = "out")]
     out: PathBuf,
@@ -142,7 +146,9 @@ fn run(args: &Args) -> Result<ExitCode> {
     let scenario_toml = scenario
         .to_toml()
         .context("cannot write the scenario for the nodes")?;
-    let settings = NodeSettings::for_kind(options.method.local_kind()).encode();
+    let mut node_settings = NodeSettings::for_kind(options.method.local_kind());
+    node_settings.trivial = args.trivial_nodes;
+    let settings = node_settings.encode();
     let run = &args.run;
 
     let specs = node_specs(&problem);
@@ -216,6 +222,12 @@ fn run(args: &Args) -> Result<ExitCode> {
         Ok(r) => format!("coordination {}", r.reason),
         Err(e) => format!("coordinator error: {e}"),
     };
+    // Peak memory of every process, read while the nodes are still alive.
+    let peaks: Vec<(u32, Option<u64>)> = registered
+        .iter()
+        .map(|r| (r.pid, peak_rss_kb(Some(r.pid))))
+        .collect();
+    let own_peak = peak_rss_kb(None);
     transport.shutdown(&reason);
     for r in transport.restarts() {
         info!(subsystem = %r.subsystem, round = r.round, pid = r.pid, "node was restarted");
@@ -235,13 +247,18 @@ fn run(args: &Args) -> Result<ExitCode> {
     report.processes.push(ProcessInfo {
         name: "coordinator".into(),
         pid: std::process::id(),
+        peak_rss_kb: own_peak,
     });
-    report
-        .processes
-        .extend(registered.iter().map(|r| ProcessInfo {
+    report.processes.extend(registered.iter().map(|r| {
+        ProcessInfo {
             name: r.subsystem.to_string(),
             pid: r.pid,
-        }));
+            peak_rss_kb: peaks
+                .iter()
+                .find(|(p, _)| *p == r.pid)
+                .and_then(|(_, k)| *k),
+        }
+    }));
     report.wall_seconds = t0.elapsed().as_secs_f64();
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create output folder {}", args.out.display()))?;

@@ -42,6 +42,22 @@ pub struct ProcessInfo {
     pub name: String,
     /// OS process id.
     pub pid: u32,
+    /// Peak resident memory (kB, `VmHWM`) when the coordination ended, where it could be
+    /// read (Linux).
+    #[serde(default)]
+    pub peak_rss_kb: Option<u64>,
+}
+
+/// Peak resident memory (`VmHWM`, kB) of process `pid` (`None` for this process), read
+/// from `/proc`; `None` where that is not available.
+pub fn peak_rss_kb(pid: Option<u32>) -> Option<u64> {
+    let path = match pid {
+        Some(p) => format!("/proc/{p}/status"),
+        None => "/proc/self/status".to_string(),
+    };
+    let text = std::fs::read_to_string(path).ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// The centralised solve as reported beside a hierarchical run, or alone.

@@ -41,6 +41,8 @@ pub enum Command {
     Run(RunArgs),
     /// Solves the whole problem in one process (the reference).
     Centralized(CentralizedArgs),
+    /// Measures round cost against its floors and scaling over ring-n (bench.json).
+    Bench(crate::bench::BenchArgs),
     /// Runs the centralised solve and every method on scenarios, side by side.
     Compare(crate::compare::CompareArgs),
     /// Removes the shared memory that dead runs left behind (never a live run's).
@@ -80,6 +82,9 @@ pub struct RunArgs {
     pub progress: crate::progress::ProgressArg,
     #[command(flatten)]
     pub reliability: crate::processes::ReliabilityArgs,
+    /// Benchmarking only: the nodes answer with zeros at once (the floor of a round).
+    #[arg(long, hide = true)]
+    pub trivial_nodes: bool,
 }
 
 /// Arguments of `launch centralized`.
@@ -118,6 +123,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Some(Command::Run(args)) => run_hierarchical(args, quiet),
         Some(Command::Compare(args)) => crate::compare::run(args, quiet),
+        Some(Command::Bench(args)) => crate::bench::run(args, quiet),
         Some(Command::Clean(args)) => crate::clean::run(args, quiet),
         None => run_hierarchical(cli.run, quiet),
     }

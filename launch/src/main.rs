@@ -3,6 +3,7 @@
 //!
 //! A thin `main`: parse, set up logging, call `run`, print the error once, exit non-zero.
 
+mod bench;
 mod clean;
 mod cli;
 mod common;

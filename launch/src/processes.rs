@@ -205,6 +205,9 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
             .env("ARMADA_RUN", run.as_str())
             .env("ARMADA_RESTARTS", max_restarts.to_string())
             .env("RUST_LOG", crate::progress::coordinator_log(&rust_log));
+        if args.trivial_nodes {
+            c.arg("--trivial-nodes");
+        }
         procs.push(spawn("coordinator", c, 0, &tx)?);
         for name in &names {
             let c = node_command(&node_bin, &run, name, &rust_log, 0);

@@ -159,6 +159,8 @@ struct Worker {
     response: Shape,
     samples: usize,
     payload: Vec<f64>,
+    /// Benchmarking: answer with zeros without solving.
+    trivial: bool,
 }
 
 impl Worker {
@@ -203,11 +205,22 @@ impl Worker {
             response,
             samples,
             payload: vec![0.0; len],
+            trivial: settings.trivial,
         })
     }
 
     /// Solves round `round` and fills `self.payload`; returns the summary.
     fn solve(&mut self, data: &[f64]) -> Result<SolveSummary, subsystem_node::Error> {
+        if self.trivial {
+            self.payload.fill(0.0);
+            return Ok(SolveSummary {
+                local_cost: 0.0,
+                iterations: 0,
+                status: WireStatus::Converged,
+                gradient_norm: 0.0,
+                solve_seconds: 0.0,
+            });
+        }
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
         let r = self.local.respond(first, second)?;

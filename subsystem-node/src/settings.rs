@@ -17,6 +17,10 @@ pub struct NodeSettings {
     pub local_kind: LocalKind,
     /// Budgets and tolerances of the local solve.
     pub solver: SolverOptions,
+    /// Benchmarking only: answer every request at once with zeros of the right shape,
+    /// without solving (the floor of a round: transport and wake-ups alone).
+    #[serde(default)]
+    pub trivial: bool,
 }
 
 impl NodeSettings {
@@ -26,6 +30,7 @@ impl NodeSettings {
         Self {
             local_kind: kind,
             solver: crate::local::default_options(kind),
+            trivial: false,
         }
     }
 

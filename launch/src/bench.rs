@@ -1,0 +1,294 @@
+//! `launch bench`: round cost against its floors and scaling over `ring-n`, measured
+//! side by side in one run by spawning `launch run` (this executable) and reading each
+//! run's `result.json`. Writes `bench.json` and `bench.md`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use serde::Serialize;
+use serde_json::Value;
+
+use crate::common::write_output;
+
+/// Arguments of `launch bench`.
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// A reduced set (ring-2, ring-4, ring-8) that finishes in well under a minute.
+    #[arg(long)]
+    pub quick: bool,
+    /// Output folder for bench.json, bench.md and every run's files.
+    #[arg(long, default_value = "out/bench")]
+    pub out: PathBuf,
+}
+
+/// Round cost on `dual-arm`.
+#[derive(Debug, Serialize)]
+struct RoundCost {
+    /// Median / p90 time of an Anderson round (one exchange per iteration), iceoryx2 (s).
+    iceoryx2_median: f64,
+    iceoryx2_p90: f64,
+    /// The same rounds in-process (threads) (s).
+    in_process_median: f64,
+    in_process_p90: f64,
+    /// Median slowest local solve of a round over iceoryx2 (s): the round's compute.
+    local_compute_median: f64,
+    /// Median round with nodes that answer at once (s): transport, wake-ups and the
+    /// coordinator's own work per round.
+    floor_median: f64,
+    /// `(iceoryx2 round - in-process round) / iceoryx2 round`.
+    overhead_ratio: f64,
+    /// `(iceoryx2 round - local compute) / floor round`.
+    floor_ratio: f64,
+    /// The default method on `dual-arm` as processes: coordination wall time to the full
+    /// stopping test (s), iterations, relative gap.
+    default_seconds: f64,
+    default_iterations: u64,
+    default_relative_gap: f64,
+}
+
+/// One scenario of the scaling table.
+#[derive(Debug, Serialize)]
+struct Scaling {
+    scenario: String,
+    converged: bool,
+    iterations: u64,
+    rounds: u64,
+    /// Coordination wall time (s).
+    seconds: f64,
+    /// Median outer-iteration time (s).
+    median_iteration_seconds: f64,
+    /// Sum over iterations of the slowest local solve (s): the wall time with one core
+    /// per process, less the tangent rounds and the coordinator's updates.
+    critical_path_seconds: f64,
+    coordinator_peak_rss_kb: Option<u64>,
+    node_peak_rss_kb: Option<u64>,
+    centralized_seconds: f64,
+    centralized_cost: f64,
+    cost: f64,
+    relative_gap: f64,
+    /// Hierarchical coordination time over the centralised solve time.
+    time_ratio: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct Bench {
+    machine: String,
+    quick: bool,
+    round_cost: RoundCost,
+    scaling: Vec<Scaling>,
+}
+
+fn launch_run(out: &Path, case: &str, args: &[&str]) -> Result<Value> {
+    let exe = std::env::current_exe().context("finding the launch executable")?;
+    let dir = out.join(case);
+    let status = Command::new(exe)
+        .arg("run")
+        .args(args)
+        .args(["--quiet", "--progress", "never", "--out"])
+        .arg(&dir)
+        .status()
+        .with_context(|| format!("running launch run {}", args.join(" ")))?;
+    if !matches!(status.code(), Some(0) | Some(3)) {
+        bail!("launch run {} failed: {status}", args.join(" "));
+    }
+    let path = dir.join("result.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+fn column(r: &Value, key: &str) -> Vec<f64> {
+    r["history"]
+        .as_array()
+        .map(|h| h.iter().filter_map(|x| x[key].as_f64()).collect())
+        .unwrap_or_default()
+}
+
+fn quantile(mut v: Vec<f64>, q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+fn peak(r: &Value, coordinator: bool) -> Option<u64> {
+    r["processes"]
+        .as_array()?
+        .iter()
+        .filter(|p| (p["name"] == "coordinator") == coordinator)
+        .filter_map(|p| p["peak_rss_kb"].as_u64())
+        .max()
+}
+
+fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    format!("{cores} cores, {cpu}")
+}
+
+/// Runs the benchmark.
+pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
+    let out = &args.out;
+    let say = |m: &str| {
+        if !quiet {
+            eprintln!("bench: {m}");
+        }
+    };
+    say("dual-arm rounds (anderson: one exchange per iteration), iceoryx2");
+    let ipc = launch_run(
+        out,
+        "rounds-iceoryx2",
+        &["dual-arm", "--method", "anderson"],
+    )?;
+    say("the same in-process");
+    let inproc = launch_run(
+        out,
+        "rounds-in-process",
+        &[
+            "dual-arm",
+            "--method",
+            "anderson",
+            "--transport",
+            "in-process",
+        ],
+    )?;
+    say("the floor: nodes that answer at once");
+    let floor = launch_run(
+        out,
+        "rounds-floor",
+        &[
+            "dual-arm",
+            "--method",
+            "relaxation",
+            "--max-iterations",
+            "200",
+            "--trivial-nodes",
+        ],
+    )?;
+    say("dual-arm with the default method as processes");
+    let default = launch_run(out, "dual-arm-default", &["dual-arm"])?;
+    let (im, ip) = (
+        quantile(column(&ipc, "seconds"), 0.5),
+        quantile(column(&ipc, "seconds"), 0.9),
+    );
+    let (pm, pp) = (
+        quantile(column(&inproc, "seconds"), 0.5),
+        quantile(column(&inproc, "seconds"), 0.9),
+    );
+    let compute = quantile(column(&ipc, "slowest_local_seconds"), 0.5);
+    let fm = quantile(column(&floor, "seconds"), 0.5);
+    let round_cost = RoundCost {
+        iceoryx2_median: im,
+        iceoryx2_p90: ip,
+        in_process_median: pm,
+        in_process_p90: pp,
+        local_compute_median: compute,
+        floor_median: fm,
+        overhead_ratio: (im - pm) / im,
+        floor_ratio: (im - compute) / fm,
+        default_seconds: column(&default, "seconds").iter().sum(),
+        default_iterations: default["iterations"].as_u64().unwrap_or(0),
+        default_relative_gap: default["relative_gap"].as_f64().unwrap_or(f64::NAN),
+    };
+    let sizes: &[usize] = if args.quick {
+        &[2, 4, 8]
+    } else {
+        &[2, 4, 8, 16, 32, 64]
+    };
+    let mut scaling = Vec::new();
+    for &n in sizes {
+        let name = format!("ring-{n}");
+        say(&format!("{name} as {} processes", n + 2));
+        let r = launch_run(out, &name, &[&name])?;
+        let seconds: f64 = column(&r, "seconds").iter().sum();
+        let central_seconds = r["centralized"]["seconds"].as_f64().unwrap_or(f64::NAN);
+        scaling.push(Scaling {
+            scenario: name,
+            converged: r["converged"].as_bool().unwrap_or(false),
+            iterations: r["iterations"].as_u64().unwrap_or(0),
+            rounds: r["rounds"].as_u64().unwrap_or(0),
+            seconds,
+            median_iteration_seconds: quantile(column(&r, "seconds"), 0.5),
+            critical_path_seconds: column(&r, "slowest_local_seconds").iter().sum(),
+            coordinator_peak_rss_kb: peak(&r, true),
+            node_peak_rss_kb: peak(&r, false),
+            centralized_seconds: central_seconds,
+            centralized_cost: r["centralized_cost"].as_f64().unwrap_or(f64::NAN),
+            cost: r["cost"].as_f64().unwrap_or(f64::NAN),
+            relative_gap: r["relative_gap"].as_f64().unwrap_or(f64::NAN),
+            time_ratio: seconds / central_seconds,
+        });
+    }
+    let bench = Bench {
+        machine: machine(),
+        quick: args.quick,
+        round_cost,
+        scaling,
+    };
+    let md = markdown(&bench);
+    write_output(out, "bench.json", &serde_json::to_string_pretty(&bench)?)?;
+    let path = write_output(out, "bench.md", &md)?;
+    if !quiet {
+        print!("{md}");
+        println!("wrote {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn kb(v: Option<u64>) -> String {
+    v.map(|k| format!("{:.1} MB", k as f64 / 1024.0))
+        .unwrap_or_else(|| "-".into())
+}
+
+fn markdown(b: &Bench) -> String {
+    let r = &b.round_cost;
+    let ms = |s: f64| format!("{:.3} ms", s * 1e3);
+    let mut s = format!(
+        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2}; default method on dual-arm as processes: {} iterations, {} of coordination, relative J gap {:.1e}.\n\n",
+        b.machine,
+        ms(r.iceoryx2_median),
+        ms(r.iceoryx2_p90),
+        ms(r.in_process_median),
+        ms(r.in_process_p90),
+        ms(r.local_compute_median),
+        ms(r.floor_median),
+        r.overhead_ratio,
+        r.floor_ratio,
+        r.default_iterations,
+        ms(r.default_seconds),
+        r.default_relative_gap
+    );
+    s.push_str("| scenario | converged | iterations | rounds | coordination (s) | median iteration (s) | critical path (s) | coordinator peak | node peak | centralised (s) | centralised J | hierarchical J | relative gap | time ratio |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for x in &b.scaling {
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {:.3} | {:.4} | {:.3} | {} | {} | {:.3} | {:.6} | {:.6} | {:.1e} | {:.2} |\n",
+            x.scenario,
+            x.converged,
+            x.iterations,
+            x.rounds,
+            x.seconds,
+            x.median_iteration_seconds,
+            x.critical_path_seconds,
+            kb(x.coordinator_peak_rss_kb),
+            kb(x.node_peak_rss_kb),
+            x.centralized_seconds,
+            x.centralized_cost,
+            x.cost,
+            x.relative_gap,
+            x.time_ratio
+        ));
+    }
+    s
+}
