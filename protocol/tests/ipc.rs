@@ -347,3 +347,41 @@ fn stale_responses_are_dropped_and_waiting_does_not_spin() {
     }
     assert!(saw_hot_shutdown);
 }
+
+/// Shared-memory objects of a run are owner-only, except iceoryx2's per-prefix
+/// management segment (which iceoryx2 creates world-readable by design).
+#[test]
+fn shared_memory_of_a_run_is_owner_only() {
+    use std::os::unix::fs::PermissionsExt;
+    let run = RunId::fresh();
+    let _guard = RunGuard(run.clone());
+    let specs = [spec(arm(1)), spec(SubsystemId::Object)];
+    let link = CoordinatorLink::create(&run, &specs, &CoordinatorOptions::default()).unwrap();
+    let files = run_leftovers(&run).unwrap();
+    let shm: Vec<_> = files.iter().filter(|p| p.starts_with("/dev/shm")).collect();
+    assert!(
+        !shm.is_empty(),
+        "the run created no shared memory: {files:?}"
+    );
+    let mut checked = 0;
+    for path in shm {
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if name.contains("global_mgmt") {
+            continue;
+        }
+        let mode = std::fs::metadata(path).unwrap().permissions().mode();
+        assert_eq!(
+            mode & 0o077,
+            0,
+            "{} is accessible to others: mode {:o}",
+            path.display(),
+            mode & 0o777
+        );
+        checked += 1;
+    }
+    assert!(
+        checked > 0,
+        "no shared-memory object besides the management segment: {files:?}"
+    );
+    drop(link);
+}
