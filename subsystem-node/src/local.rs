@@ -193,25 +193,7 @@ impl LocalProblem {
     /// One round: takes the two predicted sequences of the table above, solves the
     /// local problem warm-started from the last round, and reports.
     pub fn respond(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Response> {
-        let seq = 2 * self.problem.samples();
-        for (what, s) in [
-            ("first prediction sequence", first),
-            ("second prediction sequence", second),
-        ] {
-            if s.len() != seq {
-                return Err(crate::Error::Dimension {
-                    what: format!("{} {what}", self.subsystem),
-                    expected: seq,
-                    got: s.len(),
-                });
-            }
-            if s.iter().any(|v| !v.is_finite()) {
-                return Err(crate::Error::NonFinite(format!(
-                    "{} {what}",
-                    self.subsystem
-                )));
-            }
-        }
+        self.check_sequences("prediction", first, second)?;
         let exo = &mut self.ocp.exogenous;
         match (self.subsystem, self.kind) {
             (Subsystem::Object, _) => {
@@ -265,6 +247,26 @@ impl LocalProblem {
 }
 
 impl LocalProblem {
+    /// Checks that both sequences of a request have `2 * samples` finite numbers; the
+    /// error names the subsystem and the sequence.
+    fn check_sequences(&self, kind: &str, first: &[f64], second: &[f64]) -> crate::Result<()> {
+        let seq = 2 * self.problem.samples();
+        for (which, s) in [("first", first), ("second", second)] {
+            let what = format!("{} {which} {kind} sequence", self.subsystem);
+            if s.len() != seq {
+                return Err(crate::Error::Dimension {
+                    what,
+                    expected: seq,
+                    got: s.len(),
+                });
+            }
+            if s.iter().any(|v| !v.is_finite()) {
+                return Err(crate::Error::NonFinite(what));
+            }
+        }
+        Ok(())
+    }
+
     /// The exogenous tangent of a pair of prediction tangents (see the module table).
     fn exogenous_tangent(&self, first: &[f64], second: &[f64]) -> Exogenous {
         match (self.subsystem, self.kind) {
@@ -303,25 +305,7 @@ impl LocalProblem {
     /// exact Hessian, then the tangents of positions and prices, all by dual-number
     /// sweeps. Call after [`Self::respond`].
     pub fn tangent(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Tangent> {
-        let seq = 2 * self.problem.samples();
-        for (what, s) in [
-            ("first tangent sequence", first),
-            ("second tangent sequence", second),
-        ] {
-            if s.len() != seq {
-                return Err(crate::Error::Dimension {
-                    what: format!("{} {what}", self.subsystem),
-                    expected: seq,
-                    got: s.len(),
-                });
-            }
-            if s.iter().any(|v| !v.is_finite()) {
-                return Err(crate::Error::NonFinite(format!(
-                    "{} {what}",
-                    self.subsystem
-                )));
-            }
-        }
+        self.check_sequences("tangent", first, second)?;
         let d_exo = self.exogenous_tangent(first, second);
         let n = self.tau.len();
         let tau = self.tau.clone();

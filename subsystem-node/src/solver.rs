@@ -140,6 +140,23 @@ pub struct SolveReport {
     pub seconds: f64,
 }
 
+impl SolveReport {
+    /// The report of a solve that starts at objective `cost` with gradient norm
+    /// `gradient_norm` (status `MaxIterations` until something else ends it).
+    fn started(cost: f64, gradient_norm: f64) -> Self {
+        Self {
+            status: SolveStatus::MaxIterations,
+            iterations: 0,
+            cost,
+            gradient_norm,
+            last_step: f64::NAN,
+            decrement: f64::NAN,
+            evaluations: 0,
+            seconds: 0.0,
+        }
+    }
+}
+
 fn max_abs(v: &[f64]) -> f64 {
     v.iter().fold(0.0, |m, x| m.max(x.abs()))
 }
@@ -285,16 +302,7 @@ fn newton(
     let mut trial = vec![0.0; n];
     let mut cost = obj.value_gradient(tau);
     let mut g: Vec<f64> = obj.last_gradient().to_vec();
-    let mut report = SolveReport {
-        status: SolveStatus::MaxIterations,
-        iterations: 0,
-        cost,
-        gradient_norm: norm(&g),
-        last_step: f64::NAN,
-        decrement: f64::NAN,
-        evaluations: 0,
-        seconds: 0.0,
-    };
+    let mut report = SolveReport::started(cost, norm(&g));
     if n == 0 {
         report.status = SolveStatus::Converged;
         return report;
@@ -391,16 +399,7 @@ fn gradient(
     start: Instant,
 ) -> SolveReport {
     let mut cost = obj.value_gradient(tau);
-    let mut report = SolveReport {
-        status: SolveStatus::MaxIterations,
-        iterations: 0,
-        cost,
-        gradient_norm: norm(obj.last_gradient()),
-        last_step: f64::NAN,
-        decrement: f64::NAN,
-        evaluations: 0,
-        seconds: 0.0,
-    };
+    let mut report = SolveReport::started(cost, norm(obj.last_gradient()));
     loop {
         let g = obj.last_gradient();
         let g2: f64 = g.iter().map(|v| v * v).sum();
@@ -505,16 +504,7 @@ fn trust_region(
     let mut trial = vec![0.0; n];
     let mut cost = obj.value_gradient(tau);
     let mut g: Vec<f64> = obj.last_gradient().to_vec();
-    let mut report = SolveReport {
-        status: SolveStatus::MaxIterations,
-        iterations: 0,
-        cost,
-        gradient_norm: norm(&g),
-        last_step: f64::NAN,
-        decrement: f64::NAN,
-        evaluations: 0,
-        seconds: 0.0,
-    };
+    let mut report = SolveReport::started(cost, norm(&g));
     if n == 0 {
         report.status = SolveStatus::Converged;
         return report;
@@ -721,16 +711,7 @@ fn truncated_newton(
     let mut cost = obj.value_gradient(tau);
     let mut g: Vec<f64> = obj.last_gradient().to_vec();
     let g0 = norm(&g).max(1e-300);
-    let mut report = SolveReport {
-        status: SolveStatus::MaxIterations,
-        iterations: 0,
-        cost,
-        gradient_norm: norm(&g),
-        last_step: f64::NAN,
-        decrement: f64::NAN,
-        evaluations: 0,
-        seconds: 0.0,
-    };
+    let mut report = SolveReport::started(cost, norm(&g));
     let mut radius = options.trust_radius.max(1e-3) * (n as f64).sqrt();
     let mut trial = vec![0.0; n];
     while report.iterations < options.max_iterations {
