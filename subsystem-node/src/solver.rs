@@ -431,6 +431,31 @@ fn gradient(
     report
 }
 
+/// Actual over predicted decrease of a trust-region step; 1 when both are at the
+/// rounding level of the objective (the model is then as good as can be told).
+fn reduction_ratio(cost: f64, c_new: f64, predicted: f64) -> f64 {
+    let actual = cost - c_new;
+    let floor = 1e-13 * cost.abs().max(1.0);
+    if predicted.abs() <= floor && actual.abs() <= 10.0 * floor {
+        1.0
+    } else {
+        actual / predicted
+    }
+}
+
+/// The trust radius after a step of length `step` with reduction ratio `ratio`: a
+/// quarter of the step after a poor (or non-finite) one, doubled after a good step that
+/// reached the boundary.
+fn next_radius(radius: f64, ratio: f64, step: f64, finite: bool) -> f64 {
+    if !finite || ratio < 0.25 {
+        0.25 * step
+    } else if ratio > 0.75 && step >= 0.99 * radius {
+        2.0 * radius
+    } else {
+        radius
+    }
+}
+
 /// `-(g.d + d.H d / 2)`: the decrease that the quadratic model predicts for step `d`.
 fn predicted_decrease(h: &DMatrix<f64>, g: &[f64], d: &DVector<f64>) -> f64 {
     let hd = h * d;
@@ -568,13 +593,7 @@ fn trust_region(
             trial[i] = tau[i] + d[i];
         }
         let c_new = obj.value_gradient(&trial);
-        let actual = cost - c_new;
-        let floor = 1e-13 * cost.abs().max(1.0);
-        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor {
-            1.0
-        } else {
-            actual / predicted
-        };
+        let ratio = reduction_ratio(cost, c_new, predicted);
         let step_rel = d.amax() / scale;
         report.iterations += 1;
         report.last_step = step_rel;
@@ -590,11 +609,7 @@ fn trust_region(
             is_newton,
             "trust-region step"
         );
-        if !c_new.is_finite() || ratio < 0.25 {
-            radius = 0.25 * dn;
-        } else if ratio > 0.75 && dn >= 0.99 * radius {
-            radius *= 2.0;
-        }
+        radius = next_radius(radius, ratio, dn, c_new.is_finite());
         if c_new.is_finite() && ratio > 1e-4 {
             tau.copy_from_slice(&trial);
             cost = c_new;
@@ -739,13 +754,7 @@ fn truncated_newton(
             trial[i] = tau[i] + d[i];
         }
         let c_new = obj.value_gradient(&trial);
-        let actual = cost - c_new;
-        let floor = 1e-13 * cost.abs().max(1.0);
-        let ratio = if predicted.abs() <= floor && actual.abs() <= 10.0 * floor {
-            1.0
-        } else {
-            actual / predicted
-        };
+        let ratio = reduction_ratio(cost, c_new, predicted);
         report.iterations += 1;
         report.last_step = step_rel;
         let dn = norm(&d);
@@ -759,11 +768,7 @@ fn truncated_newton(
             interior,
             "truncated-Newton step"
         );
-        if !c_new.is_finite() || ratio < 0.25 {
-            radius = 0.25 * dn;
-        } else if ratio > 0.75 && dn >= 0.99 * radius {
-            radius *= 2.0;
-        }
+        radius = next_radius(radius, ratio, dn, c_new.is_finite());
         if c_new.is_finite() && ratio > 1e-4 {
             tau.copy_from_slice(&trial);
             cost = c_new;
