@@ -62,6 +62,18 @@ fn bench(c: &mut Criterion) {
     c.bench_function("dual-arm/local_solve_warm", |b| {
         b.iter(|| black_box(warm.respond(&zb, &bs).unwrap()))
     });
+    // Tangents of that solve: the first one forms and factorises the local Hessian,
+    // the next ones reuse it (what a Newton–Krylov inner round costs an arm).
+    c.bench_function("dual-arm/local_tangent_first", |b| {
+        b.iter(|| {
+            let mut l = warm.clone();
+            black_box(l.tangent(&zb, &bs).unwrap())
+        })
+    });
+    warm.tangent(&zb, &bs).unwrap();
+    c.bench_function("dual-arm/local_tangent_next", |b| {
+        b.iter(|| black_box(warm.tangent(black_box(&zb), &bs).unwrap()))
+    });
     let mut object = LocalProblem::new(
         &p,
         Subsystem::Object,

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::model::Problem;
 use crate::ocp::{Exogenous, Ocp};
-use crate::solver::{solve, SolveReport, SolverOptions};
+use crate::solver::{solve_with, Curvature, SolveReport, SolverOptions};
 use crate::sweep::Cluster;
 
 /// Which local problem the arms solve.
@@ -93,6 +93,9 @@ pub struct LocalProblem {
     tau: Vec<f64>,
     options: SolverOptions,
     kbar: [[f64; 2]; 2],
+    /// The last exact local Hessian: the next solve's first model, and the tangents'
+    /// Hessian when it was formed at the solution.
+    curvature: Curvature,
     /// LU factors of the local Hessian at the last solution (for tangents).
     factors: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>,
 }
@@ -154,10 +157,15 @@ impl LocalProblem {
             subsystem,
             kind,
             problem: problem.clone(),
-            ocp: Ocp::new(problem, cluster),
+            ocp: {
+                let mut ocp = Ocp::new(problem, cluster);
+                ocp.record_arm_jacobian();
+                ocp
+            },
             tau,
             options,
             kbar,
+            curvature: Curvature::default(),
             factors: None,
         })
     }
@@ -165,6 +173,11 @@ impl LocalProblem {
     /// Current torques (the warm start of the next round).
     pub fn torques(&self) -> &[f64] {
         &self.tau
+    }
+
+    /// Exact local Hessians formed so far (solves and tangents).
+    pub fn hessians_formed(&self) -> usize {
+        self.curvature.formed
     }
 
     /// Replaces the warm start (for example after a restart).
@@ -222,7 +235,13 @@ impl LocalProblem {
             }
         }
         self.factors = None;
-        let report = solve(&self.problem, &mut self.ocp, &mut self.tau, &self.options);
+        let report = solve_with(
+            &self.problem,
+            &mut self.ocp,
+            &mut self.tau,
+            &self.options,
+            &mut self.curvature,
+        );
         let sweep = self.ocp.sweep();
         let cost = sweep.cost();
         Ok(match self.subsystem {
@@ -332,9 +351,13 @@ impl LocalProblem {
         let mut torques = Vec::new();
         if n > 0 {
             if self.factors.is_none() {
-                let mut h = nalgebra::DMatrix::zeros(n, n);
-                self.ocp.hessian(&self.problem, &tau, &mut h);
-                self.factors = Some(h.lu());
+                let c = &mut self.curvature;
+                if !c.exact_at(&tau) {
+                    self.ocp.hessian(&self.problem, &tau, &mut c.matrix);
+                    c.at.clone_from(&tau);
+                    c.formed += 1;
+                }
+                self.factors = Some(c.matrix.clone().lu());
             }
             let rhs = nalgebra::DVector::from_iterator(n, gu.iter().map(|v| -v));
             let dtau = self
@@ -346,16 +369,32 @@ impl LocalProblem {
                     crate::Error::NonFinite(format!("{} local Hessian is singular", self.subsystem))
                 })?;
             torques = dtau.iter().copied().collect();
-            let (_, p_tau, b_tau) =
-                pick(
-                    self.ocp
-                        .directional(&self.problem, &tau, &torques, &Exogenous::default()),
-                );
-            for (a, b) in positions.iter_mut().zip(&p_tau) {
-                *a += b;
-            }
-            for (a, b) in price.iter_mut().zip(&b_tau) {
-                *a += b;
+            match self.ocp.arm_jacobian().filter(|j| j.at == tau) {
+                // The Hessian's sweeps recorded the outputs' torque derivatives.
+                Some(j) => {
+                    let p_tau = &j.positions * &dtau;
+                    let z_tau = &j.input_sensitivity * &dtau;
+                    for (a, b) in positions.iter_mut().zip(p_tau.iter()) {
+                        *a += b;
+                    }
+                    for (a, b) in price.iter_mut().zip(z_tau.iter()) {
+                        *a -= b;
+                    }
+                }
+                None => {
+                    let (_, p_tau, b_tau) = pick(self.ocp.directional(
+                        &self.problem,
+                        &tau,
+                        &torques,
+                        &Exogenous::default(),
+                    ));
+                    for (a, b) in positions.iter_mut().zip(&p_tau) {
+                        *a += b;
+                    }
+                    for (a, b) in price.iter_mut().zip(&b_tau) {
+                        *a += b;
+                    }
+                }
             }
         }
         Ok(Tangent {

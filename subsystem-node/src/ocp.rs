@@ -40,6 +40,22 @@ pub struct Ocp {
     tangent: Option<Box<Sweep<TDual>>>,
     tangent_inputs: [Vec<TDual>; 5],
     evaluations: usize,
+    /// Derivatives of cluster arm 0's outputs with respect to the torques, recorded by
+    /// every [`Self::hessian`] when enabled (see [`Self::record_arm_jacobian`]).
+    arm_jacobian: Option<ArmJacobian>,
+}
+
+/// `d p_e / d tau` and `d (dL/dz) / d tau` of cluster arm 0 (each `2 samples x n`, column
+/// `k` the derivative along torque `k`), exact at `at`: what a Hessian's dual sweeps
+/// compute on the way, kept so that a tangent of a local solve needs one sweep, not two.
+#[derive(Debug, Clone, Default)]
+pub struct ArmJacobian {
+    /// Derivatives of the end-effector positions.
+    pub positions: DMatrix<f64>,
+    /// Derivatives of the input sensitivity `dL/dz_0`.
+    pub input_sensitivity: DMatrix<f64>,
+    /// The torques at which they were recorded.
+    pub at: Vec<f64>,
 }
 
 type TDual = Dual<1>;
@@ -75,7 +91,21 @@ impl Ocp {
             tangent: None,
             tangent_inputs: Default::default(),
             evaluations: 0,
+            arm_jacobian: None,
         }
+    }
+
+    /// From now on every [`Self::hessian`] also records [`ArmJacobian`] (the cluster
+    /// must have an arm).
+    pub fn record_arm_jacobian(&mut self) {
+        if !self.sweep.cluster.arms.is_empty() {
+            self.arm_jacobian.get_or_insert_with(Default::default);
+        }
+    }
+
+    /// The output derivatives of the last [`Self::hessian`], if recorded.
+    pub fn arm_jacobian(&self) -> Option<&ArmJacobian> {
+        self.arm_jacobian.as_ref().filter(|j| !j.at.is_empty())
     }
 
     /// The f64 sweep (trajectories and adjoint outputs of the last evaluation).
@@ -191,6 +221,15 @@ impl Ocp {
         to_dual(&e.force, &mut self.dual_exogenous[1]);
         to_dual(&e.arm_price, &mut self.dual_exogenous[2]);
         to_dual(&e.object_price, &mut self.dual_exogenous[3]);
+        let seq = 2 * self.sweep.samples();
+        if let Some(j) = self.arm_jacobian.as_mut() {
+            for m in [&mut j.positions, &mut j.input_sensitivity] {
+                if m.nrows() != seq || m.ncols() != n {
+                    *m = DMatrix::zeros(seq, n);
+                }
+            }
+            j.at.clear();
+        }
         let mut first = 0;
         while first < n {
             let lanes = HESSIAN_LANES.min(n - first);
@@ -216,7 +255,21 @@ impl Ocp {
                     out[(r, first + l)] = g[r].d[l];
                 }
             }
+            if let Some(j) = self.arm_jacobian.as_mut() {
+                let (p, z) = (dual.arm_positions(0), dual.input_sensitivity(0));
+                for l in 0..lanes {
+                    for (dst, src) in j.positions.column_mut(first + l).iter_mut().zip(p) {
+                        *dst = src.d[l];
+                    }
+                    for (dst, src) in j.input_sensitivity.column_mut(first + l).iter_mut().zip(z) {
+                        *dst = src.d[l];
+                    }
+                }
+            }
             first += lanes;
+        }
+        if let Some(j) = self.arm_jacobian.as_mut() {
+            j.at.extend_from_slice(tau);
         }
         // Symmetrise the rounding.
         for r in 0..n {

@@ -223,6 +223,44 @@ impl Objective for OcpObjective<'_> {
     }
 }
 
+/// An exact Hessian kept across solves (the dense trust-region method): a warm-started
+/// solve takes it as its first quadratic model instead of forming a new one, and keeps
+/// it while its steps cut the gradient fast; convergence is only ever declared with a
+/// Hessian that is exact at the current point. Afterwards it holds the last exact
+/// Hessian and where it was formed, so that a caller (the tangents of a local problem)
+/// can reuse it when that is the solution.
+#[derive(Debug, Clone, Default)]
+pub struct Curvature {
+    /// The last exact Hessian (0 x 0 before the first).
+    pub matrix: DMatrix<f64>,
+    /// The point at which `matrix` was formed.
+    pub at: Vec<f64>,
+    /// Hessians formed over this workspace's life.
+    pub formed: usize,
+}
+
+impl Curvature {
+    /// Whether `matrix` is the exact Hessian at `x`.
+    pub fn exact_at(&self, x: &[f64]) -> bool {
+        self.matrix.nrows() == x.len() && !x.is_empty() && self.at == x
+    }
+
+    fn fits(&self, n: usize) -> bool {
+        n > 0 && self.matrix.nrows() == n && self.matrix.iter().all(|v| v.is_finite())
+    }
+
+    fn form(&mut self, obj: &mut dyn Objective, x: &[f64]) {
+        obj.hessian(x, &mut self.matrix);
+        self.at.clear();
+        self.at.extend_from_slice(x);
+        self.formed += 1;
+    }
+}
+
+/// A step taken with a reused Hessian keeps it only if it cut the gradient norm by at
+/// least this factor; otherwise the next iteration forms a fresh one.
+const REUSE_CONTRACTION: f64 = 0.1;
+
 /// Solves `ocp` over `tau` (warm start in, solution out).
 pub fn solve(
     problem: &Problem,
@@ -233,11 +271,32 @@ pub fn solve(
     solve_objective(&mut OcpObjective { problem, ocp }, tau, options)
 }
 
+/// As [`solve`], reusing (and updating) `curvature` as described there.
+pub fn solve_with(
+    problem: &Problem,
+    ocp: &mut Ocp,
+    tau: &mut [f64],
+    options: &SolverOptions,
+    curvature: &mut Curvature,
+) -> SolveReport {
+    solve_objective_with(&mut OcpObjective { problem, ocp }, tau, options, curvature)
+}
+
 /// Solves any [`Objective`] over `x` (warm start in, solution out).
 pub fn solve_objective(
     obj: &mut dyn Objective,
     tau: &mut [f64],
     options: &SolverOptions,
+) -> SolveReport {
+    solve_objective_with(obj, tau, options, &mut Curvature::default())
+}
+
+/// As [`solve_objective`], reusing (and updating) `curvature` (see [`Curvature`]).
+pub fn solve_objective_with(
+    obj: &mut dyn Objective,
+    tau: &mut [f64],
+    options: &SolverOptions,
+    curvature: &mut Curvature,
 ) -> SolveReport {
     let start = Instant::now();
     let evals0 = obj.evaluations();
@@ -246,7 +305,7 @@ pub fn solve_objective(
         LocalMethod::Newton if tau.len() > DENSE_LIMIT => {
             truncated_newton(obj, tau, options, start)
         }
-        LocalMethod::Newton => trust_region(obj, tau, options, start),
+        LocalMethod::Newton => trust_region(obj, tau, options, start, curvature),
         LocalMethod::Stationary => newton(obj, tau, options, true, start),
         LocalMethod::Gradient {
             step_size,
@@ -523,9 +582,9 @@ fn trust_region(
     tau: &mut [f64],
     options: &SolverOptions,
     start: Instant,
+    curvature: &mut Curvature,
 ) -> SolveReport {
     let n = tau.len();
-    let mut h = DMatrix::zeros(n, n);
     let mut trial = vec![0.0; n];
     let mut cost = obj.value_gradient(tau);
     let mut g: Vec<f64> = obj.last_gradient().to_vec();
@@ -535,7 +594,8 @@ fn trust_region(
         return report;
     }
     let mut radius = options.trust_radius.max(1e-3) * (n as f64).sqrt();
-    let mut need_hessian = true;
+    // A Hessian from an earlier solve is a model to start with, not a fresh one.
+    let mut need_hessian = !curvature.fits(n);
     while report.iterations < options.max_iterations {
         if !cost.is_finite() || g.iter().any(|v| !v.is_finite()) {
             report.status = SolveStatus::Diverged;
@@ -546,12 +606,14 @@ fn trust_region(
             break;
         }
         if need_hessian {
-            obj.hessian(tau, &mut h);
-            if h.iter().any(|v| !v.is_finite()) {
+            curvature.form(obj, tau);
+            if curvature.matrix.iter().any(|v| !v.is_finite()) {
                 report.status = SolveStatus::Diverged;
                 break;
             }
         }
+        let exact = curvature.exact_at(tau);
+        let h = &curvature.matrix;
         let rhs = DVector::from_iterator(n, g.iter().map(|v| -v));
         let newton_step = h
             .clone()
@@ -564,6 +626,11 @@ fn trust_region(
                 let decrement = -g.iter().zip(d.iter()).map(|(a, b)| a * b).sum::<f64>();
                 report.decrement = decrement;
                 if decrement <= options.decrement_tolerance * cost.abs().max(1.0) {
+                    if !exact {
+                        // Only the exact Hessian here may declare convergence.
+                        need_hessian = true;
+                        continue;
+                    }
                     report.last_step = d.amax() / scale;
                     report.status = SolveStatus::Converged;
                     break;
@@ -571,7 +638,7 @@ fn trust_region(
                 if d.norm() <= radius {
                     (d, true)
                 } else {
-                    match trust_region_step(&h, &g, radius) {
+                    match trust_region_step(h, &g, radius) {
                         Some(d) => (d, false),
                         None => {
                             report.status = SolveStatus::Stalled;
@@ -580,7 +647,13 @@ fn trust_region(
                     }
                 }
             }
-            None => match trust_region_step(&h, &g, radius) {
+            None if !exact => {
+                // A reused Hessian that is no longer positive definite: form the
+                // exact one here.
+                need_hessian = true;
+                continue;
+            }
+            None => match trust_region_step(h, &g, radius) {
                 Some(d) => (d, false),
                 None => {
                     report.status = SolveStatus::Stalled;
@@ -588,7 +661,7 @@ fn trust_region(
                 }
             },
         };
-        let predicted = predicted_decrease(&h, &g, &d);
+        let predicted = predicted_decrease(h, &g, &d);
         for i in 0..n {
             trial[i] = tau[i] + d[i];
         }
@@ -607,20 +680,28 @@ fn trust_region(
             radius,
             step = dn,
             is_newton,
+            exact,
             "trust-region step"
         );
         radius = next_radius(radius, ratio, dn, c_new.is_finite());
         if c_new.is_finite() && ratio > 1e-4 {
+            let g_old = norm(&g);
             tau.copy_from_slice(&trial);
             cost = c_new;
             g.copy_from_slice(obj.last_gradient());
-            need_hessian = true;
-            if is_newton && step_rel <= options.step_tolerance {
+            // A Hessian from the point just left (exact there) keeps serving while
+            // its steps cut the gradient fast; otherwise form one here.
+            need_hessian = !(ratio > 0.25 && norm(&g) <= REUSE_CONTRACTION * g_old);
+            if is_newton && exact && step_rel <= options.step_tolerance {
                 report.status = SolveStatus::Converged;
                 break;
             }
+            if is_newton && !exact && step_rel <= options.step_tolerance {
+                need_hessian = true;
+            }
         } else {
-            need_hessian = false;
+            // A rejected step: with a reused model the model is the suspect.
+            need_hessian = !exact;
             if radius <= 1e-14 * scale {
                 // Restore the sweep at the current torques.
                 cost = obj.value_gradient(tau);
