@@ -19,7 +19,11 @@ pub enum MethodArg {
     /// Newton–Krylov with price-only local problems (stationary points; may land on a
     /// saddle of the centralised problem).
     Newton,
-    /// The paper's scheme: prices fixed at zero (consistent, not optimal).
+    /// The paper's coordination rule `w <- w - eta P^T e` with prices, price-only local
+    /// problems (exact line search; steepest descent: slow).
+    Gradient,
+    /// The paper's scheme: prices fixed at zero, the printed rule `w <- w - eta P^T e`
+    /// (with `--omega`: the fixed point `w <- w + omega e`, consistent, not optimal).
     Paper,
 }
 
@@ -35,7 +39,8 @@ pub struct CoordinationArgs {
     /// Largest Krylov subspace per Newton–Krylov iteration.
     #[arg(long, default_value_t = 40)]
     pub krylov: usize,
-    /// Damping omega of the fixed-point map (default 1/n; 1 for `paper`).
+    /// Damping omega of the fixed-point map (default 1/n); for `paper`, replaces the
+    /// printed `P^T e` rule by the fixed point `w <- w + omega e`.
     #[arg(long)]
     pub omega: Option<f64>,
     /// Stopping tolerance on NSSE and step.
@@ -64,6 +69,7 @@ impl CoordinationArgs {
             MethodArg::Newton => Method::Newton {
                 krylov: self.krylov,
             },
+            MethodArg::Gradient => Method::Gradient,
             MethodArg::Paper => Method::Paper { omega: self.omega },
         };
         CoordinationOptions {

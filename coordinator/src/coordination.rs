@@ -54,15 +54,23 @@ pub enum Method {
         /// Largest Krylov subspace per outer iteration.
         krylov: usize,
     },
+    /// The paper's coordination rule with prices (SPEC §7 `gradient`): steepest descent
+    /// on `|S e|^2 / 2`, `w <- w - eta P^T S^2 e`, with price-only local problems. `P^T`
+    /// times a vector takes one adjoint round (every subsystem transposes its own
+    /// response), `eta` is the exact minimiser along the direction of the linearised
+    /// error (one tangent round), backtracking on `|S e|`.
+    Gradient,
     /// Damped fixed-point iteration `w <- w + omega e`.
     Relaxation {
         /// `omega`; `None` = `1/n`.
         omega: Option<f64>,
     },
-    /// The paper's scheme as printed: prices held at zero, price-only local problems;
-    /// reaches a consistent point that is not the optimum.
+    /// The paper's scheme: prices held at zero, price-only local problems. With `omega`
+    /// `None`, the printed rule `w <- w - eta P^T e` (as [`Method::Gradient`] without
+    /// prices); with `Some(omega)`, the interaction-prediction iteration `w <- w + omega
+    /// e`, which reaches the consistent point (not the optimum).
     Paper {
-        /// `omega`; `None` = 1.
+        /// `None`: the printed `P^T e` rule; `Some(omega)`: the damped fixed point.
         omega: Option<f64>,
     },
 }
@@ -74,6 +82,7 @@ impl Method {
             Self::Anderson { .. } => "anderson",
             Self::NewtonKrylov { .. } => "newton-krylov",
             Self::Newton { .. } => "newton",
+            Self::Gradient => "gradient",
             Self::Relaxation { .. } => "relaxation",
             Self::Paper { .. } => "paper",
         }
@@ -85,7 +94,7 @@ impl Method {
             Self::Anderson { .. } | Self::Relaxation { .. } | Self::NewtonKrylov { .. } => {
                 LocalKind::ObjectAware
             }
-            Self::Paper { .. } | Self::Newton { .. } => LocalKind::PriceOnly,
+            Self::Paper { .. } | Self::Newton { .. } | Self::Gradient => LocalKind::PriceOnly,
         }
     }
 
@@ -163,6 +172,7 @@ impl CoordinationOptions {
                     return bad("krylov", "must be between 1 and 500");
                 }
             }
+            Method::Gradient => {}
             Method::Relaxation { omega } | Method::Paper { omega } => {
                 if let Some(w) = omega {
                     if !(w.is_finite() && w > 0.0 && w <= 2.0) {
@@ -531,7 +541,7 @@ pub fn coordinate_from(
             omega.unwrap_or(1.0 / na as f64)
         }
         Method::Paper { omega } => omega.unwrap_or(1.0),
-        Method::NewtonKrylov { .. } | Method::Newton { .. } => 1.0,
+        Method::NewtonKrylov { .. } | Method::Newton { .. } | Method::Gradient => 1.0,
     };
 
     // Start: the coupled model at the start torques.
@@ -616,6 +626,7 @@ pub fn coordinate_from(
     let mut pending: Option<Vec<Response>> = None;
     let mut first_residual: Option<f64> = None;
     let mut radius = START_RADIUS;
+    let mut stop: Option<String> = None;
 
     for iteration in 1..=options.max_iterations {
         let ti = Instant::now();
@@ -707,40 +718,73 @@ pub fn coordinate_from(
                 }
                 next
             }
-            Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
-                let residual = scaled_norm(&e, &scale);
-                anderson.next(
-                    &w,
-                    &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
-                    &scale,
-                );
-                last_residual = Some(residual);
-                let rho = residual / *first_residual.get_or_insert(residual.max(1e-300));
-                let forcing = rho.sqrt().clamp(1e-10, 0.1);
-                let step = newton_krylov_step(
-                    problem,
-                    &layout,
-                    &mut builder,
-                    transport,
-                    &w,
-                    &e,
-                    &scale,
-                    krylov,
-                    forcing,
-                    &mut radius,
-                    &mut rounds,
-                );
-                let step = match step {
-                    Ok(step) => step,
+            Method::NewtonKrylov { .. }
+            | Method::Newton { .. }
+            | Method::Gradient
+            | Method::Paper { omega: None } => {
+                let before = rounds;
+                let stepped = match method {
+                    Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
+                        let residual = scaled_norm(&e, &scale);
+                        anderson.next(
+                            &w,
+                            &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
+                            &scale,
+                        );
+                        last_residual = Some(residual);
+                        let rho = residual / *first_residual.get_or_insert(residual.max(1e-300));
+                        let forcing = rho.sqrt().clamp(1e-10, 0.1);
+                        newton_krylov_step(
+                            problem,
+                            &layout,
+                            &mut builder,
+                            transport,
+                            &w,
+                            &e,
+                            &scale,
+                            krylov,
+                            forcing,
+                            &mut radius,
+                            &mut rounds,
+                        )
+                    }
+                    _ => gradient_step(
+                        problem,
+                        &layout,
+                        &mut builder,
+                        transport,
+                        &w,
+                        &e,
+                        &scale,
+                        &mut rounds,
+                    )
+                    .map(|step| {
+                        step.unwrap_or_else(|| {
+                            // Recorded below, then the run ends.
+                            stop = Some(format!(
+                                "no decrease of the prediction error along -P^T e at iteration {iteration}{}",
+                                unconverged(&responses, na)
+                            ));
+                            NewtonKrylovStep {
+                                w: w.clone(),
+                                responses: None,
+                                rounds: rounds - before,
+                            }
+                        })
+                    }),
+                };
+                match stepped {
+                    Ok(step) => {
+                        inner_rounds += step.rounds;
+                        pending = step.responses;
+                        step.w
+                    }
                     Err(e) => {
                         reason = divergence(e)?;
                         status = CoordinationStatus::Diverged;
                         break;
                     }
-                };
-                inner_rounds += step.rounds;
-                pending = step.responses;
-                step.w
+                }
             }
             _ => w.iter().zip(&g).map(|(a, b)| a + b).collect(),
         };
@@ -800,6 +844,11 @@ pub fn coordinate_from(
             reason = why;
             break;
         }
+        if let Some(why) = stop.take() {
+            status = CoordinationStatus::Stalled;
+            reason = why;
+            break;
+        }
         if nsse_z <= options.tolerance
             && nsse_beta.unwrap_or(0.0) <= options.tolerance
             && step <= options.tolerance
@@ -837,6 +886,27 @@ pub fn coordinate_from(
         trajectory,
         seconds: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// `" (local solves not converged: arm-2, ...)"`, or nothing when all converged.
+fn unconverged(responses: &[Response], arms: usize) -> String {
+    let names: Vec<String> = responses
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.report.status != SolveStatus::Converged)
+        .map(|(i, _)| {
+            if i < arms {
+                Subsystem::Arm(i).to_string()
+            } else {
+                Subsystem::Object.to_string()
+            }
+        })
+        .collect();
+    if names.is_empty() {
+        String::new()
+    } else {
+        format!(" (local solves not converged: {})", names.join(", "))
+    }
 }
 
 /// A subsystem answered with non-finite numbers (or its local solve diverged): the run
@@ -1106,6 +1176,128 @@ fn newton_krylov_step(
     })
 }
 
+/// `(dF/dw)^T v` by one adjoint round to every subsystem (price-only `w` only): each
+/// receives the weights `v` puts on what it reports and answers the weights on its two
+/// predicted sequences; the transpose of [`RequestBuilder::build`] maps those back onto
+/// `w`.
+fn vector_jacobian(
+    problem: &Problem,
+    layout: &Layout,
+    transport: &mut dyn Transport,
+    v: &[f64],
+    rounds: &mut usize,
+) -> Result<Vec<f64>> {
+    if layout.kind != LocalKind::PriceOnly {
+        return Err(Error::Setting {
+            field: "method".into(),
+            reason: "P^T e needs price-only local problems".into(),
+        });
+    }
+    let na = layout.arms;
+    let zeros = vec![0.0; layout.seq];
+    let price = |r: std::ops::Range<usize>| -> &[f64] {
+        if layout.prices {
+            &v[r]
+        } else {
+            &zeros
+        }
+    };
+    let mut requests: Vec<Request<'_>> = (0..na)
+        .map(|a| Request {
+            subsystem: Subsystem::Arm(a),
+            kind: RequestKind::Adjoint,
+            first: &v[layout.z(a)],
+            second: price(layout.beta(a)),
+        })
+        .collect();
+    requests.push(Request {
+        subsystem: Subsystem::Object,
+        kind: RequestKind::Adjoint,
+        first: &v[layout.r()],
+        second: price(layout.sigma()),
+    });
+    let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
+    *rounds += 1;
+    check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
+    // Arm a's first input is r^, its second K_a sigma^; the object's first is
+    // sum_a K_a z^_oa, its second sum_a beta^_a.
+    let mut out = vec![0.0; layout.len()];
+    let transposed = |k: &[[f64; 2]; 2]| [[k[0][0], k[1][0]], [k[0][1], k[1][1]]];
+    for a in 0..na {
+        let kt = transposed(&problem.arms[a].stiffness);
+        for (o, x) in out[layout.r()].iter_mut().zip(&responses[a].positions) {
+            *o += x;
+        }
+        if layout.prices {
+            add_k_times(&kt, &responses[a].price, &mut out[layout.sigma()], 1.0);
+        }
+        let object = &responses[na];
+        add_k_times(&kt, &object.positions, &mut out[layout.z(a)], 1.0);
+        if layout.prices {
+            for (o, x) in out[layout.beta(a)].iter_mut().zip(&object.price) {
+                *o += x;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// One update of the `gradient` method: `g = P^T S^2 e` (one adjoint round), `P g` (one
+/// tangent round), `w - eta g` with `eta = (S e . S P g) / |S P g|^2` (the exact line
+/// search on the linearised error), halved until `|S e|` decreases (each trial a solve
+/// round, the accepted one reused as the next iteration's round). `None` when no trial
+/// decreased the error.
+#[allow(clippy::too_many_arguments)]
+fn gradient_step(
+    problem: &Problem,
+    layout: &Layout,
+    builder: &mut RequestBuilder,
+    transport: &mut dyn Transport,
+    w: &[f64],
+    e: &[f64],
+    scale: &[f64],
+    rounds: &mut usize,
+) -> Result<Option<NewtonKrylovStep>> {
+    let start_rounds = *rounds;
+    let s2e: Vec<f64> = e.iter().zip(scale).map(|(v, s)| v * s * s).collect();
+    let ft = vector_jacobian(problem, layout, transport, &s2e, rounds)?;
+    let g: Vec<f64> = ft.iter().zip(&s2e).map(|(a, b)| a - b).collect();
+    let jg = jacobian_vector(problem, layout, builder, transport, &g, rounds)?;
+    let pg: Vec<f64> = jg.iter().zip(&g).map(|(a, b)| a - b).collect();
+    let spg2 = scaled_norm(&pg, scale).powi(2);
+    let e_norm = scaled_norm(e, scale);
+    let se_spg: f64 = e
+        .iter()
+        .zip(&pg)
+        .zip(scale)
+        .map(|((a, b), s)| a * b * s * s)
+        .sum();
+    let eta = if spg2 > 0.0 { se_spg / spg2 } else { 0.0 };
+    tracing::debug!(
+        eta,
+        e_norm,
+        "gradient step: exact line search on the linearised error"
+    );
+    let mut t = 1.0;
+    let mut f_trial = vec![0.0; layout.len()];
+    for _ in 0..8 {
+        let trial: Vec<f64> = w.iter().zip(&g).map(|(a, b)| a - t * eta * b).collect();
+        let responses = solve_round(problem, layout, builder, transport, &trial, rounds)?;
+        response_vector(layout, &responses, &mut f_trial);
+        let e_trial: Vec<f64> = f_trial.iter().zip(&trial).map(|(a, b)| a - b).collect();
+        let n_trial = scaled_norm(&e_trial, scale);
+        if n_trial.is_finite() && n_trial < e_norm {
+            return Ok(Some(NewtonKrylovStep {
+                w: trial,
+                responses: Some(responses),
+                rounds: *rounds - start_rounds,
+            }));
+        }
+        t *= 0.5;
+    }
+    Ok(None)
+}
+
 fn check_responses(
     responses: &[Response],
     requests: &[Request<'_>],
@@ -1152,4 +1344,98 @@ fn check_responses(
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transport::InProcess;
+    use subsystem_node::local::default_options;
+    use subsystem_node::scenario::builtin;
+
+    /// The assembled `(dF/dw)^T` (adjoint round + transposed request map) against the
+    /// assembled `dF/dw` (tangent round + request map): `<J^T v, d> = <v, J d>` for the
+    /// price-only layout, with and without prices.
+    #[test]
+    fn assembled_transpose_passes_the_dot_product_test() {
+        for (name, prices) in [("dual-arm", true), ("ring-4", true), ("dual-arm", false)] {
+            let problem = Problem::new(&builtin(name).unwrap());
+            let layout = Layout {
+                arms: problem.arm_count(),
+                seq: 2 * problem.samples(),
+                kind: LocalKind::PriceOnly,
+                prices,
+            };
+            let mut transport = InProcess::new(
+                &problem,
+                LocalKind::PriceOnly,
+                default_options(LocalKind::PriceOnly),
+            )
+            .unwrap();
+            let mut builder = RequestBuilder::new(&layout);
+            let mut rounds = 0;
+            // Predictions of the coupled model at the guess (prices too when used).
+            let mut coupled = Ocp::new(&problem, Cluster::coupled(&problem));
+            coupled.gradient(&initial_guess(&problem));
+            let mut w = vec![0.0; layout.len()];
+            let sw = coupled.sweep();
+            for a in 0..layout.arms {
+                w[layout.z(a)].copy_from_slice(sw.arm_positions(a));
+                if prices {
+                    for (d, s) in w[layout.beta(a)].iter_mut().zip(sw.input_sensitivity(a)) {
+                        *d = -s;
+                    }
+                }
+            }
+            w[layout.r()].copy_from_slice(sw.object_positions());
+            if prices {
+                for (d, s) in w[layout.sigma()].iter_mut().zip(sw.anchor_sensitivity()) {
+                    *d = -s;
+                }
+            }
+            solve_round(
+                &problem,
+                &layout,
+                &mut builder,
+                &mut transport,
+                &w,
+                &mut rounds,
+            )
+            .unwrap();
+            let mut seed = 0x9e3779b97f4a7c15u64;
+            let mut random = |ranges: &[std::ops::Range<usize>]| {
+                let mut v = vec![0.0; layout.len()];
+                for r in ranges {
+                    for x in &mut v[r.clone()] {
+                        seed ^= seed << 13;
+                        seed ^= seed >> 7;
+                        seed ^= seed << 17;
+                        *x = (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5;
+                    }
+                }
+                v
+            };
+            let mut ranges = layout.position_ranges();
+            ranges.extend(layout.price_ranges());
+            let (v, d) = (random(&ranges), random(&ranges));
+            let jtv = vector_jacobian(&problem, &layout, &mut transport, &v, &mut rounds).unwrap();
+            let jd = jacobian_vector(
+                &problem,
+                &layout,
+                &mut builder,
+                &mut transport,
+                &d,
+                &mut rounds,
+            )
+            .unwrap();
+            let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+            let (lhs, rhs) = (dot(&jtv, &d), dot(&v, &jd));
+            let scale = sq(&jtv).sqrt() * sq(&d).sqrt();
+            let err = (lhs - rhs).abs() / scale;
+            eprintln!(
+                "{name} prices {prices}: <J^T v, d> {lhs:e}, <v, J d> {rhs:e}, relative {err:e}"
+            );
+            assert!(err <= 1e-10, "{name}: dot-product test failed, {err:e}");
+        }
+    }
 }

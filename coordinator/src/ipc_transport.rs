@@ -2,7 +2,9 @@
 //! node its predictions, wait for every response with a deadline".
 //!
 //! A [`RequestKind::Tangent`] request travels as a `Tangent` message and is answered in
-//! the response layout with the tangents of positions, prices and torques.
+//! the response layout with the tangents of positions, prices and torques; a
+//! [`RequestKind::Adjoint`] request as an `Adjoint` message, answered with the weights
+//! on the two predicted sequences in the places of positions and prices.
 //!
 //! Wire layout (see `docs/processes.md`): predictions are 2 sequences of `samples`
 //! two-vectors (`first`, `second` of the [`Request`]); responses are positions, prices,
@@ -56,6 +58,21 @@ fn transport_error(subsystem: impl ToString, reason: impl Into<String>) -> Error
     Error::Transport {
         subsystem: subsystem.to_string(),
         reason: reason.into(),
+    }
+}
+
+/// Sends one request's payload as the message its kind calls for.
+fn send(
+    link: &CoordinatorLink,
+    kind: RequestKind,
+    id: SubsystemId,
+    round: u64,
+    data: &[f64],
+) -> std::result::Result<(), ProtocolError> {
+    match kind {
+        RequestKind::Solve => link.send_prediction(id, round, data),
+        RequestKind::Tangent => link.send_tangent(id, round, data),
+        RequestKind::Adjoint => link.send_adjoint(id, round, data),
     }
 }
 
@@ -243,11 +260,7 @@ impl Iceoryx2Transport {
             }
         }
         if let Some((kind, data)) = current {
-            let sent = match kind {
-                RequestKind::Solve => self.link.send_prediction(dead, round, data),
-                RequestKind::Tangent => self.link.send_tangent(dead, round, data),
-            };
-            sent.map_err(|e| {
+            send(&self.link, kind, dead, round, data).map_err(|e| {
                 transport_error(
                     dead,
                     format!("resending round {round} after a restart: {e}"),
@@ -331,11 +344,7 @@ impl Transport for Iceoryx2Transport {
             self.buffer.clear();
             self.buffer.extend_from_slice(r.first);
             self.buffer.extend_from_slice(r.second);
-            let sent = match r.kind {
-                RequestKind::Solve => self.link.send_prediction(*id, round, &self.buffer),
-                RequestKind::Tangent => self.link.send_tangent(*id, round, &self.buffer),
-            };
-            sent.map_err(|e| {
+            send(&self.link, r.kind, *id, round, &self.buffer).map_err(|e| {
                 transport_error(
                     id,
                     format!("sending the {:?} request of round {round}: {e}", r.kind),

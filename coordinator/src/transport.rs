@@ -18,6 +18,10 @@ pub enum RequestKind {
     /// Report the directional derivative of the last response along these prediction
     /// tangents (a Jacobian-vector product of `F`, for Newton–Krylov).
     Tangent,
+    /// Report the transposed derivative of the last response for weights on it (a
+    /// vector-Jacobian product of `F`, for `P^T e`): the weights on the two predicted
+    /// sequences, in the places of positions and prices.
+    Adjoint,
 }
 
 /// Predictions (or their tangents) for one subsystem for one round (the two sequences
@@ -180,8 +184,13 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
     };
     match r.kind {
         RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
-        RequestKind::Tangent => {
-            let t = local.tangent(r.first, r.second).map_err(err)?;
+        RequestKind::Tangent | RequestKind::Adjoint => {
+            let t = if r.kind == RequestKind::Tangent {
+                local.tangent(r.first, r.second)
+            } else {
+                local.adjoint(r.first, r.second)
+            }
+            .map_err(err)?;
             Ok(Response {
                 positions: t.positions,
                 price: t.price,

@@ -172,8 +172,10 @@ fn optimum_is_a_fixed_point_for_every_local_kind() {
 #[test]
 fn paper_scheme_is_consistent_but_not_optimal() {
     let p_paper = Problem::new(&builtin("dual-arm-paper").unwrap());
+    // The interaction-prediction iteration with prices at zero reaches the consistent
+    // point; the printed P^T e rule heads there too, slowly (next test).
     let options = CoordinationOptions {
-        method: Method::Paper { omega: None },
+        method: Method::Paper { omega: Some(1.0) },
         ..CoordinationOptions::default()
     };
     let mut t = InProcess::new(
@@ -233,4 +235,45 @@ fn diverging_baseline_is_reported_as_diverged_without_nan() {
         "relaxation omega=1 on ring-4: {:?} after {} iterations: {}",
         r.status, r.iterations, r.reason
     );
+}
+
+/// `gradient` (P^T e with prices) and `paper` (P^T e, prices at zero): every accepted
+/// step lowers the prediction error (the line search only accepts decrease), so NSSE_z
+/// falls; the runs end at the budget with a status, finite numbers, no claim of
+/// convergence.
+#[test]
+fn transposed_gradient_rules_descend_and_report_honestly() {
+    for (name, method) in [
+        ("dual-arm", Method::Gradient),
+        ("dual-arm-paper", Method::Paper { omega: None }),
+    ] {
+        let p = Problem::new(&builtin(name).unwrap());
+        let options = CoordinationOptions {
+            method,
+            max_iterations: 12,
+            ..CoordinationOptions::default()
+        };
+        let mut t = InProcess::new(
+            &p,
+            LocalKind::PriceOnly,
+            local_options(LocalKind::PriceOnly),
+        )
+        .unwrap();
+        let r = coordinate(&p, &mut t, &options).unwrap();
+        let first = r.history.first().unwrap().nsse_z;
+        let last = r.history.last().unwrap().nsse_z;
+        eprintln!(
+            "{name} {}: {:?} after {} iterations ({} rounds), NSSE_z {first:e} -> {last:e}",
+            method.name(),
+            r.status,
+            r.iterations,
+            r.rounds
+        );
+        assert_eq!(r.status, CoordinationStatus::MaxIterations, "{}", r.reason);
+        assert!(last < 0.9 * first, "{name}: NSSE_z {first:e} -> {last:e}");
+        assert!(r.history.iter().all(|h| h.nsse_z.is_finite()
+            && h.step.is_finite()
+            && h.cost.is_finite()
+            && h.inner_rounds == if h.iteration == 1 { 4 } else { 3 }));
+    }
 }

@@ -59,8 +59,18 @@ pub fn methods() -> Vec<Method> {
         Method::NewtonKrylov { krylov: 40 },
         Method::Relaxation { omega: None },
         Method::Newton { krylov: 40 },
+        Method::Gradient,
         Method::Paper { omega: None },
+        Method::Paper { omega: Some(1.0) },
     ]
+}
+
+/// A method's row label: its name, with `--omega` where that changes the update.
+fn label(method: &Method) -> String {
+    match method {
+        Method::Paper { omega: Some(w) } => format!("paper --omega {w}"),
+        m => m.name().into(),
+    }
 }
 
 /// Runs the comparison.
@@ -97,7 +107,7 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
                     // A method that cannot run on a scenario is a row, not the end of the table.
                     rows.push(Row {
                         scenario: scenario.name.clone(),
-                        method: method.name().into(),
+                        method: label(&method),
                         status: format!("error: {e}"),
                         outer_iterations: 0,
                         inner_rounds: 0,
@@ -118,7 +128,7 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
                 .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             rows.push(Row {
                 scenario: scenario.name.clone(),
-                method: method.name().into(),
+                method: label(&method),
                 status: serde_json::to_value(r.status)?
                     .as_str()
                     .unwrap_or("")
@@ -139,7 +149,7 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
                 eprintln!(
                     "compare: {} {} done ({:?}, {} iterations)",
                     scenario.name,
-                    method.name(),
+                    label(&method),
                     r.status,
                     r.iterations
                 );

@@ -48,7 +48,7 @@ pub fn print(r: &RunResult, files: &[PathBuf]) {
         }
     }
     if r.method == "paper" {
-        println!("note            the paper's scheme holds the prices at zero: its consistent point is not the optimum");
+        println!("note            the paper's scheme holds the prices at zero: its consistent point is not the optimum (the gap above)");
     }
     if !r.processes.is_empty() {
         let names: Vec<String> = r

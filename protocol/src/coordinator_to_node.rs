@@ -14,7 +14,7 @@ use crate::{
 pub struct PredictionHeader {
     /// [`PROTOCOL_VERSION`] of the sender.
     pub protocol_version: u32,
-    /// [`MessageKind`] code: `Predict`, `Tangent` or `Shutdown`.
+    /// [`MessageKind`] code: `Predict`, `Tangent`, `Adjoint` or `Shutdown`.
     pub kind: u32,
     /// Session nonce, from `Setup`.
     pub nonce: u64,
@@ -53,6 +53,9 @@ pub enum ToNode<'a> {
     /// Answer the directional derivative of the last response along these prediction
     /// tangents (same layout as the predictions).
     Tangent(Prediction<'a>),
+    /// Answer the transposed derivative of the last response for these weights on it
+    /// (same layout as the predictions).
+    Adjoint(Prediction<'a>),
     /// Stop (sent with an empty payload).
     Shutdown {
         /// Session nonce.
@@ -69,10 +72,11 @@ impl<'a> ToNode<'a> {
     /// have the length its shape promises.
     pub fn header(&self) -> Result<PredictionHeader, ProtocolError> {
         Ok(match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) => {
+            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) => {
                 check_len(p.shape, p.data)?;
                 let kind = match self {
                     ToNode::Tangent(_) => MessageKind::Tangent,
+                    ToNode::Adjoint(_) => MessageKind::Adjoint,
                     _ => MessageKind::Predict,
                 };
                 PredictionHeader {
@@ -104,7 +108,7 @@ impl<'a> ToNode<'a> {
     /// The payload to send (empty for `Shutdown`).
     pub fn payload(&self) -> &'a [f64] {
         match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) => p.data,
+            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) => p.data,
             ToNode::Shutdown { .. } => &[],
         }
     }
@@ -112,7 +116,7 @@ impl<'a> ToNode<'a> {
     /// The receiver.
     pub fn subsystem(&self) -> SubsystemId {
         match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) => p.subsystem,
+            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) => p.subsystem,
             ToNode::Shutdown { subsystem, .. } => subsystem,
         }
     }
@@ -134,7 +138,9 @@ pub fn decode<'a>(
         });
     }
     let is_predict = match kind {
-        Some(MessageKind::Predict) | Some(MessageKind::Tangent) => true,
+        Some(MessageKind::Predict) | Some(MessageKind::Tangent) | Some(MessageKind::Adjoint) => {
+            true
+        }
         Some(MessageKind::Shutdown) => false,
         _ => {
             return Err(ProtocolError::UnexpectedKind {
@@ -163,10 +169,10 @@ pub fn decode<'a>(
             shape,
             data: payload,
         };
-        if kind == Some(MessageKind::Tangent) {
-            ToNode::Tangent(p)
-        } else {
-            ToNode::Predict(p)
+        match kind {
+            Some(MessageKind::Tangent) => ToNode::Tangent(p),
+            Some(MessageKind::Adjoint) => ToNode::Adjoint(p),
+            _ => ToNode::Predict(p),
         }
     } else {
         ToNode::Shutdown {

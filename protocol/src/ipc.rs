@@ -952,15 +952,7 @@ impl CoordinatorLink {
         round: u64,
         data: &[f64],
     ) -> Result<(), ProtocolError> {
-        let p = self.port(subsystem)?;
-        let msg = ToNode::Predict(Prediction {
-            nonce: self.nonce,
-            round,
-            subsystem,
-            shape: p.spec.prediction,
-            data,
-        });
-        p.predictions.send(msg.header()?, msg.payload())
+        self.send_shaped(ToNode::Predict, subsystem, round, data)
     }
 
     /// Sends the prediction tangents of `round` to `subsystem` (a Newton–Krylov
@@ -971,8 +963,30 @@ impl CoordinatorLink {
         round: u64,
         data: &[f64],
     ) -> Result<(), ProtocolError> {
+        self.send_shaped(ToNode::Tangent, subsystem, round, data)
+    }
+
+    /// Sends weights on the last response of `subsystem` (a vector-Jacobian product of
+    /// the `gradient` coordination); same length rule as
+    /// [`CoordinatorLink::send_prediction`].
+    pub fn send_adjoint(
+        &self,
+        subsystem: SubsystemId,
+        round: u64,
+        data: &[f64],
+    ) -> Result<(), ProtocolError> {
+        self.send_shaped(ToNode::Adjoint, subsystem, round, data)
+    }
+
+    fn send_shaped<'a>(
+        &self,
+        kind: fn(Prediction<'a>) -> ToNode<'a>,
+        subsystem: SubsystemId,
+        round: u64,
+        data: &'a [f64],
+    ) -> Result<(), ProtocolError> {
         let p = self.port(subsystem)?;
-        let msg = ToNode::Tangent(Prediction {
+        let msg = kind(Prediction {
             nonce: self.nonce,
             round,
             subsystem,

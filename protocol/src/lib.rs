@@ -28,7 +28,7 @@ pub use node_to_coordinator::{
 };
 
 /// Version of this protocol; bump on any change of a header, a control message or a name.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// The `kind` field of both hot-path headers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -39,12 +39,18 @@ pub enum MessageKind {
     /// Coordinator -> node: stop now (empty payload); the hot-path twin of the control
     /// `Shutdown`, for a node that only watches its prediction channel.
     Shutdown = 2,
-    /// Node -> coordinator: the answer to a `Predict` or `Tangent` of the same round.
+    /// Node -> coordinator: the answer to a `Predict`, `Tangent` or `Adjoint` of the same
+    /// round.
     Response = 3,
     /// Coordinator -> node: prediction tangents for a round (same layout as `Predict`); the
     /// node answers with the directional derivative of its last response along them
     /// (Newton–Krylov's Jacobian-vector products). Added in protocol version 2.
     Tangent = 4,
+    /// Coordinator -> node: weights on the node's last response (same layout as
+    /// `Predict`); the node answers with the transposed derivative of that response: the
+    /// weights on its predictions (the vector-Jacobian products of the `gradient` and
+    /// `paper` coordination, `P^T e`). Added in protocol version 3.
+    Adjoint = 5,
 }
 
 impl MessageKind {
@@ -60,6 +66,7 @@ impl MessageKind {
             2 => Some(MessageKind::Shutdown),
             3 => Some(MessageKind::Response),
             4 => Some(MessageKind::Tangent),
+            5 => Some(MessageKind::Adjoint),
             _ => None,
         }
     }

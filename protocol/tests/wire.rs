@@ -480,23 +480,30 @@ fn registration_checks_version_and_channel() {
 }
 
 #[test]
-fn tangent_round_trip_keeps_its_kind() {
+fn tangent_and_adjoint_round_trips_keep_their_kinds() {
     let shape = Shape::new(2, 3);
     let data: Vec<f64> = (0..12).map(|i| 0.5 * f64::from(i)).collect();
-    let msg = ToNode::Tangent(Prediction {
-        nonce: NONCE,
-        round: 6,
-        subsystem: arm(1),
-        shape,
-        data: &data,
-    });
-    let header = msg.header().unwrap();
-    assert_eq!(header.kind, MessageKind::Tangent.code());
-    let exp = expected(arm(1), RoundRule::AtLeast(6), shape);
-    assert_eq!(
-        coordinator_to_node::decode(&header, &data, &exp).unwrap(),
-        msg
-    );
-    // The shape checks apply as to a prediction.
-    assert!(coordinator_to_node::decode(&header, &data[..10], &exp).is_err());
+    for kind in [MessageKind::Tangent, MessageKind::Adjoint] {
+        let p = Prediction {
+            nonce: NONCE,
+            round: 6,
+            subsystem: arm(1),
+            shape,
+            data: &data,
+        };
+        let msg = if kind == MessageKind::Tangent {
+            ToNode::Tangent(p)
+        } else {
+            ToNode::Adjoint(p)
+        };
+        let header = msg.header().unwrap();
+        assert_eq!(header.kind, kind.code());
+        let exp = expected(arm(1), RoundRule::AtLeast(6), shape);
+        assert_eq!(
+            coordinator_to_node::decode(&header, &data, &exp).unwrap(),
+            msg
+        );
+        // The shape checks apply as to a prediction.
+        assert!(coordinator_to_node::decode(&header, &data[..10], &exp).is_err());
+    }
 }

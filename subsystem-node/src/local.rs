@@ -350,24 +350,8 @@ impl LocalProblem {
             pick(self.ocp.directional(&self.problem, &tau, &[], &d_exo));
         let mut torques = Vec::new();
         if n > 0 {
-            if self.factors.is_none() {
-                let c = &mut self.curvature;
-                if !c.exact_at(&tau) {
-                    self.ocp.hessian(&self.problem, &tau, &mut c.matrix);
-                    c.at.clone_from(&tau);
-                    c.formed += 1;
-                }
-                self.factors = Some(c.matrix.clone().lu());
-            }
             let rhs = nalgebra::DVector::from_iterator(n, gu.iter().map(|v| -v));
-            let dtau = self
-                .factors
-                .as_ref()
-                .and_then(|f| f.solve(&rhs))
-                .filter(|d| d.iter().all(|v| v.is_finite()))
-                .ok_or_else(|| {
-                    crate::Error::NonFinite(format!("{} local Hessian is singular", self.subsystem))
-                })?;
+            let dtau = self.solve_hessian(&rhs)?;
             torques = dtau.iter().copied().collect();
             match self.ocp.arm_jacobian().filter(|j| j.at == tau) {
                 // The Hessian's sweeps recorded the outputs' torque derivatives.
@@ -401,6 +385,127 @@ impl LocalProblem {
             positions,
             price,
             torques,
+        })
+    }
+}
+
+impl LocalProblem {
+    /// `H^{-1} rhs` with the exact local Hessian at the last solution (formed, and its
+    /// output derivatives recorded, unless the solve left it there).
+    fn solve_hessian(
+        &mut self,
+        rhs: &nalgebra::DVector<f64>,
+    ) -> crate::Result<nalgebra::DVector<f64>> {
+        self.factorise();
+        self.factors
+            .as_ref()
+            .and_then(|f| f.solve(rhs))
+            .filter(|d| d.iter().all(|v| v.is_finite()))
+            .ok_or_else(|| {
+                crate::Error::NonFinite(format!("{} local Hessian is singular", self.subsystem))
+            })
+    }
+
+    /// Forms (if needed) and factorises the exact local Hessian at the last solution,
+    /// recording its output derivatives on the way.
+    fn factorise(&mut self) {
+        if self.factors.is_none() {
+            let c = &mut self.curvature;
+            if !c.exact_at(&self.tau) || self.ocp.arm_jacobian().is_none_or(|j| j.at != self.tau) {
+                self.ocp.hessian(&self.problem, &self.tau, &mut c.matrix);
+                c.at.clone_from(&self.tau);
+                c.formed += 1;
+            }
+            self.factors = Some(c.matrix.clone().lu());
+        }
+    }
+
+    /// The transpose of [`Self::tangent`]: for weights `(v_positions, v_price)` on what
+    /// this subsystem reports, the weights `(first, second)` on its two predicted
+    /// sequences such that `first . d_first + second . d_second = v_positions .
+    /// d_positions + v_price . d_price` for every prediction tangent (a vector-Jacobian
+    /// product of `F`, for the `P^T e` of the gradient coordination). For the object
+    /// and price-only arms, whose reported price is the sensitivity to their own first
+    /// input: with `S = dL/du1`, `p` the reported positions, `Z = dS/dtau`, `P =
+    /// dp/dtau`, one dual sweep along `(du1, du2) = -(v_price, v_positions)` gives
+    /// `dS` and `dp`, and
+    ///
+    /// ```text
+    /// q = H^{-1} (P^T v_positions - Z^T v_price)
+    /// first = dS - Z q,   second = -dp + P q
+    /// ```
+    ///
+    /// Object-aware arms report the sensitivity to an input that is not among their
+    /// predictions (the object position where it enters the arm), whose transpose
+    /// would need reverse-over-reverse differentiation: an error. Call after
+    /// [`Self::respond`].
+    pub fn adjoint(&mut self, v_positions: &[f64], v_price: &[f64]) -> crate::Result<Tangent> {
+        self.check_sequences("adjoint", v_positions, v_price)?;
+        if self.kind == LocalKind::ObjectAware && matches!(self.subsystem, Subsystem::Arm(_)) {
+            return Err(crate::Error::Scenario {
+                field: "local_kind".into(),
+                reason: format!(
+                    "{}: the transposed response needs price-only local problems",
+                    self.subsystem
+                ),
+            });
+        }
+        let neg = |v: &[f64]| -> Vec<f64> { v.iter().map(|x| -x).collect() };
+        let d_exo = match self.subsystem {
+            Subsystem::Object => Exogenous {
+                force: neg(v_price),
+                object_price: neg(v_positions),
+                ..Default::default()
+            },
+            Subsystem::Arm(_) => Exogenous {
+                position: neg(v_price),
+                arm_price: neg(v_positions),
+                ..Default::default()
+            },
+        };
+        let tau = self.tau.clone();
+        let is_arm = matches!(self.subsystem, Subsystem::Arm(_));
+        let sweep = self.ocp.directional(&self.problem, &tau, &[], &d_exo);
+        let (mut first, mut second): (Vec<f64>, Vec<f64>) = if is_arm {
+            (
+                sweep.input_sensitivity(0).iter().map(|v| v.d[0]).collect(),
+                sweep.arm_positions(0).iter().map(|v| -v.d[0]).collect(),
+            )
+        } else {
+            (
+                sweep.anchor_sensitivity().iter().map(|v| v.d[0]).collect(),
+                sweep.object_positions().iter().map(|v| -v.d[0]).collect(),
+            )
+        };
+        if !tau.is_empty() {
+            // The output Jacobians come with the Hessian.
+            self.factorise();
+            let j = self
+                .ocp
+                .arm_jacobian()
+                .filter(|j| j.at == tau)
+                .ok_or_else(|| {
+                    crate::Error::NonFinite(format!("{}: no output Jacobian", self.subsystem))
+                })?;
+            let vp = nalgebra::DVector::from_column_slice(v_positions);
+            let vb = nalgebra::DVector::from_column_slice(v_price);
+            let rhs = j.positions.tr_mul(&vp) - j.input_sensitivity.tr_mul(&vb);
+            let (zq, pq) = {
+                let q = self.solve_hessian(&rhs)?;
+                let j = self.ocp.arm_jacobian().expect("checked above");
+                (&j.input_sensitivity * &q, &j.positions * &q)
+            };
+            for (a, b) in first.iter_mut().zip(zq.iter()) {
+                *a -= b;
+            }
+            for (a, b) in second.iter_mut().zip(pq.iter()) {
+                *a += b;
+            }
+        }
+        Ok(Tangent {
+            positions: first,
+            price: second,
+            torques: Vec::new(),
         })
     }
 }

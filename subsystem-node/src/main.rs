@@ -230,10 +230,18 @@ impl Worker {
 
     /// Fills `self.payload` with the directional derivative of the last response along the
     /// prediction tangents in `data`.
-    fn tangent(&mut self, data: &[f64]) -> Result<SolveSummary, subsystem_node::Error> {
+    fn derivative(
+        &mut self,
+        data: &[f64],
+        ask: Ask,
+    ) -> Result<SolveSummary, subsystem_node::Error> {
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
-        let t = self.local.tangent(first, second)?;
+        let t = if ask == Ask::Tangent {
+            self.local.tangent(first, second)?
+        } else {
+            self.local.adjoint(first, second)?
+        };
         self.fill(&t.positions, &t.price, &t.torques);
         Ok(SolveSummary {
             local_cost: 0.0,
@@ -255,6 +263,17 @@ impl Worker {
             self.payload[2 * seq..2 * seq + torques.len()].copy_from_slice(torques);
         }
     }
+}
+
+/// What a hot-path message asks of the node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ask {
+    /// Solve the local problem.
+    Solve,
+    /// The tangent of the last response.
+    Tangent,
+    /// The transposed derivative of the last response.
+    Adjoint,
 }
 
 /// Response sequences: arms send positions, prices and torques; the object no torques.
@@ -335,10 +354,11 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
             }
             Some(NodeEvent::TerminationRequested) => return Ok(End::Signal),
         };
-        let (prediction, tangent) =
+        let (prediction, ask) =
             match link.decode(&received, RoundRule::AtLeast(next_round), worker.prediction) {
-                Ok(ToNode::Predict(p)) => (p, false),
-                Ok(ToNode::Tangent(p)) => (p, true),
+                Ok(ToNode::Predict(p)) => (p, Ask::Solve),
+                Ok(ToNode::Tangent(p)) => (p, Ask::Tangent),
+                Ok(ToNode::Adjoint(p)) => (p, Ask::Adjoint),
                 Ok(ToNode::Shutdown { round, .. }) => {
                     return Ok(End::Shutdown(format!(
                         "shutdown on the prediction channel at round {round}"
@@ -363,10 +383,9 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
             }
             _ => {}
         }
-        let answer = if tangent {
-            worker.tangent(prediction.data)
-        } else {
-            worker.solve(prediction.data)
+        let answer = match ask {
+            Ask::Solve => worker.solve(prediction.data),
+            Ask::Tangent | Ask::Adjoint => worker.derivative(prediction.data, ask),
         };
         match answer {
             Ok(summary) => {
@@ -394,7 +413,7 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
                     iterations = summary.iterations,
                     cost = summary.local_cost,
                     seconds = summary.solve_seconds,
-                    tangent,
+                    ?ask,
                     "round answered"
                 );
             }

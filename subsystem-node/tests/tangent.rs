@@ -152,3 +152,56 @@ fn price_only_arm_tangent_matches_fd() {
 fn object_tangent_matches_fd() {
     check("ring-4", Subsystem::Object, LocalKind::ObjectAware, 6);
 }
+
+/// The transposed response against the (finite-difference-checked) tangent: the
+/// dot-product test `<adjoint(v), d> = <v, tangent(d)>` for random `v` and `d`.
+fn check_adjoint(name: &str, subsystem: Subsystem, seed: u64) {
+    let p = problem(name);
+    let kind = LocalKind::PriceOnly;
+    let mut rng = Rng(seed);
+    let (first, second) = predictions(&p, subsystem, kind);
+    let mut local = LocalProblem::new(&p, subsystem, kind, default_options(kind)).unwrap();
+    local.respond(&first, &second).unwrap();
+    let random = |rng: &mut Rng, n: usize| -> Vec<f64> { (0..n).map(|_| rng.sym()).collect() };
+    let dot = |a: &[f64], b: &[f64]| -> f64 { a.iter().zip(b).map(|(x, y)| x * y).sum() };
+    for _ in 0..3 {
+        let (d1, d2) = (
+            random(&mut rng, first.len()),
+            random(&mut rng, second.len()),
+        );
+        let (v1, v2) = (
+            random(&mut rng, first.len()),
+            random(&mut rng, second.len()),
+        );
+        let t = local.tangent(&d1, &d2).unwrap();
+        let a = local.adjoint(&v1, &v2).unwrap();
+        let lhs = dot(&a.positions, &d1) + dot(&a.price, &d2);
+        let rhs = dot(&v1, &t.positions) + dot(&v2, &t.price);
+        let scale = dot(&a.positions, &a.positions).sqrt() * dot(&d1, &d1).sqrt()
+            + dot(&a.price, &a.price).sqrt() * dot(&d2, &d2).sqrt();
+        let err = (lhs - rhs).abs() / scale.max(1e-300);
+        eprintln!("{name} {subsystem}: <A^T v, d> = {lhs:e}, <v, A d> = {rhs:e}, relative {err:e}");
+        assert!(
+            err <= 1e-10,
+            "{name} {subsystem}: dot-product test failed ({err:e})"
+        );
+    }
+}
+
+#[test]
+fn transposed_responses_pass_the_dot_product_test() {
+    check_adjoint("dual-arm", Subsystem::Arm(0), 7);
+    check_adjoint("ring-4", Subsystem::Arm(2), 8);
+    check_adjoint("dual-arm", Subsystem::Object, 9);
+}
+
+#[test]
+fn object_aware_arms_refuse_the_transposed_response() {
+    let p = problem("dual-arm");
+    let kind = LocalKind::ObjectAware;
+    let (first, second) = predictions(&p, Subsystem::Arm(0), kind);
+    let mut local = LocalProblem::new(&p, Subsystem::Arm(0), kind, default_options(kind)).unwrap();
+    local.respond(&first, &second).unwrap();
+    let e = local.adjoint(&first, &second).unwrap_err().to_string();
+    assert!(e.contains("price-only"), "{e}");
+}

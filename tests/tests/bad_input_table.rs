@@ -441,10 +441,10 @@ fn fifty_bad_scenario_files_and_command_lines() {
         ),
         (
             "coordinator",
-            &["--run", "r1", "--method", "gradient"],
+            &["--run", "r1", "--method", "steepest"],
             &[],
             1,
-            "gradient",
+            "steepest",
         ),
         (
             "subsystem-node",

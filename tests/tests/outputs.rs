@@ -435,7 +435,9 @@ fn compare_lists_every_method() {
         "newton-krylov",
         "relaxation",
         "newton",
+        "gradient",
         "paper",
+        "paper --omega 1",
     ];
     let json: Value = serde_json::from_str(&read(&dir.join("compare.json"))).expect("JSON");
     let rows = json.as_array().expect("rows");

@@ -310,3 +310,37 @@ fn launch_ring_4_as_processes_lands_on_the_centralised_optimum() {
         "torques differ from the centralised ones by {dtau:e} N m"
     );
 }
+
+/// `gradient` sends adjoint rounds (`P^T e`) as well as tangent and solve rounds: over
+/// iceoryx2 the same iterations as in-process, to rounding.
+#[test]
+fn gradient_method_over_iceoryx2_matches_in_process() {
+    let mut fx = Fixture::new();
+    let (a, b) = (fx.temp_dir("grad-ipc"), fx.temp_dir("grad-inproc"));
+    let args = ["dual-arm", "--method", "gradient", "--max-iterations", "4"];
+    let ipc = launch(&mut fx, "launch-grad-ipc", &args, &a);
+    let status = fx.proc(ipc).wait_timeout(LONG).expect("launch finishes");
+    // Four iterations of steepest descent do not converge: exit code 3, a result.
+    assert_eq!(status.code(), Some(3), "gradient stops at its budget");
+    let mut local: Vec<&str> = args.to_vec();
+    local.extend(["--transport", "in-process"]);
+    let inproc = launch(&mut fx, "launch-grad-in-process", &local, &b);
+    let status = fx.proc(inproc).wait_timeout(LONG).expect("launch finishes");
+    assert_eq!(status.code(), Some(3));
+    let (r, q) = (result(&a), result(&b));
+    assert_eq!(r["status"], "max_iterations");
+    assert_eq!(r["rounds"], q["rounds"]);
+    check_processes(&r, &NODES.map(|n| (n, None)));
+    let (h, g) = (
+        r["history"].as_array().unwrap(),
+        q["history"].as_array().unwrap(),
+    );
+    assert_eq!(h.len(), 4);
+    for (x, y) in h.iter().zip(g) {
+        let (s, t) = (x["nsse_z"].as_f64().unwrap(), y["nsse_z"].as_f64().unwrap());
+        assert!(
+            relative(s, t) <= 1e-9,
+            "NSSE_z {s} over iceoryx2 vs {t} in-process"
+        );
+    }
+}
