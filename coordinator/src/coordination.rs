@@ -733,7 +733,9 @@ pub fn coordinate_from(
                         );
                         last_residual = Some(residual);
                         let rho = residual / *first_residual.get_or_insert(residual.max(1e-300));
-                        let forcing = rho.sqrt().clamp(1e-10, 0.1);
+                        // Eisenstat–Walker-like: the relative error itself (measured: the
+                        // square root cost ring-4 two more outer iterations at the end).
+                        let forcing = rho.clamp(1e-10, 0.1);
                         newton_krylov_step(
                             problem,
                             &layout,
@@ -1091,7 +1093,10 @@ const ANDERSON_SWITCH: f64 = 0.8;
 const START_RADIUS: f64 = 0.1;
 const MIN_RADIUS: f64 = 1e-3;
 const MAX_RADIUS: f64 = 1.0;
-const GROWTH: f64 = 2.0;
+/// Growth of the radius after a full, capped step that paid off (measured over dual-arm
+/// and ring-2..64: 4 saves 1-3 outer iterations against 2 and stays in the guess's
+/// basin; 6 and a later Anderson switch send ring-2 to another KKT point, J +28%).
+const GROWTH: f64 = 4.0;
 
 /// One globalised Newton–Krylov update: GMRES on the scaled system
 /// `S (dF/dw - I) S^-1 d~ = -S e` to relative accuracy `forcing`, then backtracking on
@@ -1151,7 +1156,7 @@ fn newton_krylov_step(
             "newton-krylov line search"
         );
         if n_trial.is_finite() && (n_trial <= (1.0 - 1e-4 * t) * e_norm || e_norm <= 1e-300) {
-            // The trust radius on the relative step doubles after full, capped steps that
+            // The trust radius on the relative step grows after full, capped steps that
             // paid off and halves after backtracking.
             if t == 1.0 && capped && n_trial <= 0.9 * e_norm {
                 *radius = (*radius * GROWTH).min(MAX_RADIUS);
