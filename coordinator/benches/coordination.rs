@@ -37,7 +37,7 @@ use subsystem_node::scenario::builtin;
 use subsystem_node::trajectory::coupled_trajectory;
 
 /// The methods with the defaults of `launch compare`.
-const METHODS: [Method; 5] = [
+const METHODS: [Method; 6] = [
     Method::Anderson {
         depth: 10,
         omega: None,
@@ -45,6 +45,7 @@ const METHODS: [Method; 5] = [
     Method::Relaxation { omega: None },
     Method::NewtonKrylov { krylov: 40 },
     Method::Newton { krylov: 40 },
+    Method::Gradient,
     Method::Paper { omega: None },
 ];
 

@@ -34,7 +34,8 @@ struct RoundCost {
     in_process_p90: f64,
     /// Median slowest local solve of a round over iceoryx2 (s): the round's compute.
     local_compute_median: f64,
-    /// Median round with nodes that answer at once (s): transport, wake-ups and the
+    /// Median round with nodes that answer at once (s): the same processes, message
+    /// sizes and coordinator update (anderson), so transport, wake-ups and the
     /// coordinator's own work per round.
     floor_median: f64,
     /// `(iceoryx2 round - in-process round) / iceoryx2 round`.
@@ -146,48 +147,64 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             eprintln!("bench: {m}");
         }
     };
-    say("dual-arm rounds (anderson: one exchange per iteration), iceoryx2");
-    let ipc = launch_run(
-        out,
-        "rounds-iceoryx2",
-        &["dual-arm", "--method", "anderson"],
-    )?;
-    say("the same in-process");
-    let inproc = launch_run(
-        out,
-        "rounds-in-process",
-        &[
-            "dual-arm",
-            "--method",
-            "anderson",
-            "--transport",
-            "in-process",
-        ],
-    )?;
-    say("the floor: nodes that answer at once");
+    // The two transports alternate, three runs each, and every round of a transport's
+    // runs is pooled: the machine's load drifts over seconds, and back-to-back single
+    // runs measured overhead ratios of +0.25 and -0.29 on the same build.
+    let (mut ipc, mut inproc) = (Vec::new(), Vec::new());
+    for k in 1..=3 {
+        say(&format!(
+            "dual-arm rounds (anderson: one exchange per iteration), iceoryx2, run {k} of 3"
+        ));
+        ipc.push(launch_run(
+            out,
+            &format!("rounds-iceoryx2-{k}"),
+            &["dual-arm", "--method", "anderson"],
+        )?);
+        say(&format!("the same in-process, run {k} of 3"));
+        inproc.push(launch_run(
+            out,
+            &format!("rounds-in-process-{k}"),
+            &[
+                "dual-arm",
+                "--method",
+                "anderson",
+                "--transport",
+                "in-process",
+            ],
+        )?);
+    }
+    let pooled = |runs: &[Value], key: &str| -> Vec<f64> {
+        runs.iter().flat_map(|r| column(r, key)).collect()
+    };
+    // The same processes, message sizes and coordinator update (anderson) as the
+    // measured rounds; only the local computation is trivial (the nodes answer zeros at
+    // once, so the run never converges: it ends at its budget or as stalled).
+    say("the floor: the same rounds with nodes that answer at once");
     let floor = launch_run(
         out,
         "rounds-floor",
         &[
             "dual-arm",
             "--method",
-            "relaxation",
+            "anderson",
             "--max-iterations",
             "200",
+            "--tolerance",
+            "1e-300",
             "--trivial-nodes",
         ],
     )?;
     say("dual-arm with the default method as processes");
     let default = launch_run(out, "dual-arm-default", &["dual-arm"])?;
     let (im, ip) = (
-        quantile(column(&ipc, "seconds"), 0.5),
-        quantile(column(&ipc, "seconds"), 0.9),
+        quantile(pooled(&ipc, "seconds"), 0.5),
+        quantile(pooled(&ipc, "seconds"), 0.9),
     );
     let (pm, pp) = (
-        quantile(column(&inproc, "seconds"), 0.5),
-        quantile(column(&inproc, "seconds"), 0.9),
+        quantile(pooled(&inproc, "seconds"), 0.5),
+        quantile(pooled(&inproc, "seconds"), 0.9),
     );
-    let compute = quantile(column(&ipc, "slowest_local_seconds"), 0.5);
+    let compute = quantile(pooled(&ipc, "slowest_local_seconds"), 0.5);
     let fm = quantile(column(&floor, "seconds"), 0.5);
     let round_cost = RoundCost {
         iceoryx2_median: im,
