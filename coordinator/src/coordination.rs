@@ -237,6 +237,8 @@ pub struct CoordinationResult {
     pub iterations: usize,
     /// Exchanges with the subsystems in all.
     pub rounds: usize,
+    /// Of those, the start exchanges (0 when the coordinator computed the start).
+    pub start_rounds: usize,
     /// Per iteration.
     pub history: Vec<IterationRecord>,
     /// Feed-forward torques of the last responses, per arm `2N`, concatenated.
@@ -514,7 +516,7 @@ pub fn coordinate(
     transport: &mut dyn Transport,
     options: &CoordinationOptions,
 ) -> Result<CoordinationResult> {
-    coordinate_from(problem, transport, options, &initial_guess(problem))
+    run(problem, transport, options, None)
 }
 
 /// As [`coordinate`], with the start's consistent predictions taken at the torques
@@ -524,6 +526,18 @@ pub fn coordinate_from(
     transport: &mut dyn Transport,
     options: &CoordinationOptions,
     start: &[f64],
+) -> Result<CoordinationResult> {
+    run(problem, transport, options, Some(start))
+}
+
+/// The coordination loop; `start`: `None` for the initial guess with the start computed
+/// by the subsystems' exchanges, or torques at which the coordinator computes it with
+/// one coupled sweep.
+fn run(
+    problem: &Problem,
+    transport: &mut dyn Transport,
+    options: &CoordinationOptions,
+    start: Option<&[f64]>,
 ) -> Result<CoordinationResult> {
     options.validate()?;
     let t0 = Instant::now();
@@ -544,35 +558,11 @@ pub fn coordinate_from(
         Method::NewtonKrylov { .. } | Method::Newton { .. } | Method::Gradient => 1.0,
     };
 
-    // Start: the coupled model at the start torques.
-    let guess = start.to_vec();
-    let mut coupled = Ocp::new(problem, Cluster::coupled(problem));
-    coupled.check(&guess)?;
-    coupled.gradient(&guess);
-    let mut w = vec![0.0; layout.len()];
-    {
-        let sw = coupled.sweep();
-        for a in 0..na {
-            w[layout.z(a)].copy_from_slice(sw.arm_positions(a));
-            if layout.prices {
-                for (d, s) in w[layout.beta(a)].iter_mut().zip(sw.input_sensitivity(a)) {
-                    *d = -s;
-                }
-            }
-        }
-        if layout.kind == LocalKind::PriceOnly {
-            w[layout.r()].copy_from_slice(sw.object_positions());
-            if layout.prices {
-                for (d, s) in w[layout.sigma()].iter_mut().zip(sw.anchor_sensitivity()) {
-                    *d = -s;
-                }
-            }
-        }
-    }
-    // z0: each subsystem's initial position repeated.
+    // z0: each subsystem's initial position repeated (prices zero).
     let mut z0 = vec![0.0; layout.len()];
     for a in 0..na {
-        let p0 = coupled.sweep().arm_positions(a)[..2].to_vec();
+        let arm = &problem.arms[a];
+        let p0 = arm.position(arm.q0);
         for c in z0[layout.z(a)].chunks_exact_mut(2) {
             c.copy_from_slice(&p0);
         }
@@ -582,6 +572,63 @@ pub fn coordinate_from(
             c.copy_from_slice(&problem.object.r0);
         }
     }
+    let mut builder = RequestBuilder::new(&layout);
+    let mut rounds = 0usize;
+    let (guess, w, start_rounds) = match start {
+        None => {
+            // Start: the subsystems' own exchanges at the initial guess.
+            match start_by_exchanges(problem, &layout, &mut builder, transport, &z0, &mut rounds)
+            {
+                Ok((w, n)) => (initial_guess(problem), w, n),
+                Err(e) => {
+                    // A non-finite answer ends the run as diverged, as in the iterations.
+                    let reason = divergence(e)?;
+                    let torques = initial_guess(problem);
+                    let (cost, trajectory) = coupled_trajectory(problem, &torques)?;
+                    return Ok(CoordinationResult {
+                        method,
+                        status: CoordinationStatus::Diverged,
+                        reason: format!("during the start exchanges: {reason}"),
+                        iterations: 0,
+                        rounds,
+                        start_rounds: rounds,
+                        history: Vec::new(),
+                        torques,
+                        cost,
+                        trajectory,
+                        seconds: t0.elapsed().as_secs_f64(),
+                    });
+                }
+            }
+        }
+        Some(start) => {
+            // Start: the coupled model at the given torques.
+            let guess = start.to_vec();
+            let mut coupled = Ocp::new(problem, Cluster::coupled(problem));
+            coupled.check(&guess)?;
+            coupled.gradient(&guess);
+            let mut w = vec![0.0; layout.len()];
+            let sw = coupled.sweep();
+            for a in 0..na {
+                w[layout.z(a)].copy_from_slice(sw.arm_positions(a));
+                if layout.prices {
+                    for (d, s) in w[layout.beta(a)].iter_mut().zip(sw.input_sensitivity(a)) {
+                        *d = -s;
+                    }
+                }
+            }
+            if layout.kind == LocalKind::PriceOnly {
+                w[layout.r()].copy_from_slice(sw.object_positions());
+                if layout.prices {
+                    for (d, s) in w[layout.sigma()].iter_mut().zip(sw.anchor_sensitivity()) {
+                        *d = -s;
+                    }
+                }
+            }
+            (guess, w, 0)
+        }
+    };
+    let mut w = w;
     // Anderson's least squares weighs positions and prices by their typical size.
     let position_ranges = layout.position_ranges();
     let price_ranges = layout.price_ranges();
@@ -608,14 +655,12 @@ pub fn coordinate_from(
         }
     }
 
-    let mut builder = RequestBuilder::new(&layout);
     let mut anderson = Anderson::new(match method {
         Method::Anderson { depth, .. } => depth,
         _ => 10,
     });
     let mut last_residual: Option<f64> = None;
     let mut history = Vec::new();
-    let mut rounds = 0usize;
     let mut torques = guess.clone();
     let mut f_w = vec![0.0; layout.len()];
     let mut status = CoordinationStatus::MaxIterations;
@@ -882,6 +927,7 @@ pub fn coordinate_from(
         reason,
         iterations: history.len(),
         rounds,
+        start_rounds,
         history,
         torques,
         cost,
@@ -924,6 +970,63 @@ fn divergence(e: Error) -> Result<String> {
         } => Ok(e.to_string()),
         other => Err(other),
     }
+}
+
+/// Start exchanges (SPEC §7) give up after this many rounds.
+const MAX_START_ROUNDS: usize = 400;
+
+/// The consistent start computed by the subsystems: with every subsystem at its
+/// initial torque guess, exchange predictions with the torques held ([`RequestKind::
+/// Simulate`]) and feed each round's reports back as the next predictions until they
+/// stop changing. The simulation is causal and the price recursion anti-causal, so the
+/// iteration settles sample by sample; starting from every subsystem at rest at its
+/// initial position with zero prices, it ends at the coupled model's interactions and
+/// prices at the guess. Returns `w` and the rounds used.
+fn start_by_exchanges(
+    problem: &Problem,
+    layout: &Layout,
+    builder: &mut RequestBuilder,
+    transport: &mut dyn Transport,
+    z0: &[f64],
+    rounds: &mut usize,
+) -> Result<(Vec<f64>, usize)> {
+    let first_round = *rounds;
+    let mut w = z0.to_vec();
+    let mut f = vec![0.0; layout.len()];
+    for _ in 0..MAX_START_ROUNDS {
+        builder.build(problem, layout, &w);
+        let requests: Vec<Request<'_>> = builder
+            .requests(layout.arms)
+            .into_iter()
+            .map(|r| Request {
+                kind: RequestKind::Simulate,
+                ..r
+            })
+            .collect();
+        let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
+        *rounds += 1;
+        check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
+        response_vector(layout, &responses, &mut f);
+        let settled = layout
+            .position_ranges()
+            .into_iter()
+            .chain(layout.price_ranges())
+            .all(|r| {
+                let size = f[r.clone()].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                f[r.clone()]
+                    .iter()
+                    .zip(&w[r])
+                    .all(|(a, b)| (a - b).abs() <= 1e-14 * size.max(1e-300))
+            });
+        std::mem::swap(&mut w, &mut f);
+        if settled {
+            return Ok((w, *rounds - first_round));
+        }
+    }
+    Err(Error::Transport {
+        subsystem: "all".into(),
+        reason: format!("the start exchanges did not settle in {MAX_START_ROUNDS} rounds"),
+    })
 }
 
 /// One solve round at `w`: builds every subsystem's predictions, exchanges, checks.

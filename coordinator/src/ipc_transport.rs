@@ -73,6 +73,7 @@ fn send(
         RequestKind::Solve => link.send_prediction(id, round, data),
         RequestKind::Tangent => link.send_tangent(id, round, data),
         RequestKind::Adjoint => link.send_adjoint(id, round, data),
+        RequestKind::Simulate => link.send_simulate(id, round, data),
     }
 }
 

@@ -147,6 +147,8 @@ pub struct RunResult {
     pub history: Vec<IterationRecord>,
     /// Exchanges with the subsystems in all.
     pub rounds: usize,
+    /// Of those, the exchanges that computed the consistent start (SPEC §7).
+    pub start_rounds: usize,
     /// The processes of the run (empty in-process).
     pub processes: Vec<ProcessInfo>,
     /// The centralised solve (alone or beside the hierarchical run).
@@ -190,6 +192,7 @@ impl RunResult {
             arm_angles: traj.arm_angles.clone(),
             history: Vec::new(),
             rounds: 0,
+            start_rounds: 0,
             processes: Vec::new(),
             centralized: None,
             wall_seconds: 0.0,
@@ -230,6 +233,7 @@ impl RunResult {
         r.iterations = c.iterations;
         r.history = c.history.clone();
         r.rounds = c.rounds;
+        r.start_rounds = c.start_rounds;
         r.wall_seconds = c.seconds;
         r
     }

@@ -22,6 +22,9 @@ pub enum RequestKind {
     /// vector-Jacobian product of `F`, for `P^T e`): the weights on the two predicted
     /// sequences, in the places of positions and prices.
     Adjoint,
+    /// Report as to `Solve`, with the torques held where they are (a simulation and
+    /// adjoint sweep of the local model): the exchanges of the consistent start.
+    Simulate,
 }
 
 /// Predictions (or their tangents) for one subsystem for one round (the two sequences
@@ -184,6 +187,7 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
     };
     match r.kind {
         RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
+        RequestKind::Simulate => local.simulate(r.first, r.second).map_err(err),
         RequestKind::Tangent | RequestKind::Adjoint => {
             let t = if r.kind == RequestKind::Tangent {
                 local.tangent(r.first, r.second)

@@ -277,3 +277,55 @@ fn transposed_gradient_rules_descend_and_report_honestly() {
             && h.inner_rounds == if h.iteration == 1 { 4 } else { 3 }));
     }
 }
+
+/// The start computed by the subsystems' exchanges (SPEC §7) equals the coupled model's
+/// interactions and prices at the guess: the first iteration from it matches the first
+/// iteration from the coordinator's coupled sweep at the same torques.
+#[test]
+fn start_by_exchanges_matches_the_coupled_start() {
+    for name in ["dual-arm", "ring-4"] {
+        let p = Problem::new(&builtin(name).unwrap());
+        let options = CoordinationOptions {
+            method: Method::Anderson {
+                depth: 10,
+                omega: None,
+            },
+            max_iterations: 1,
+            ..CoordinationOptions::default()
+        };
+        let fresh = || {
+            InProcess::new(
+                &p,
+                LocalKind::ObjectAware,
+                local_options(LocalKind::ObjectAware),
+            )
+            .unwrap()
+        };
+        let exchanged = coordinate(&p, &mut fresh(), &options).unwrap();
+        let guess = coordinator::centralized::initial_guess(&p);
+        let swept = coordinate_from(&p, &mut fresh(), &options, &guess).unwrap();
+        assert!(
+            exchanged.start_rounds >= 2,
+            "{name}: {} start rounds",
+            exchanged.start_rounds
+        );
+        assert_eq!(swept.start_rounds, 0);
+        assert_eq!(exchanged.rounds, exchanged.start_rounds + swept.rounds);
+        let (a, b) = (&exchanged.history[0], &swept.history[0]);
+        eprintln!(
+            "{name}: {} start rounds; NSSE_z {:e} vs {:e}, NSSE_beta {:?} vs {:?}",
+            exchanged.start_rounds, a.nsse_z, b.nsse_z, a.nsse_beta, b.nsse_beta
+        );
+        let rel = |x: f64, y: f64| (x - y).abs() / y.abs().max(1e-300);
+        assert!(rel(a.nsse_z, b.nsse_z) <= 1e-9, "{name}: NSSE_z");
+        assert!(
+            rel(a.nsse_beta.unwrap(), b.nsse_beta.unwrap()) <= 1e-9,
+            "{name}: NSSE_beta"
+        );
+        let dtau = max_diff(&exchanged.torques, &swept.torques);
+        assert!(
+            dtau <= 1e-10,
+            "{name}: first-iteration torques differ by {dtau:e}"
+        );
+    }
+}

@@ -14,7 +14,7 @@ use crate::{
 pub struct PredictionHeader {
     /// [`PROTOCOL_VERSION`] of the sender.
     pub protocol_version: u32,
-    /// [`MessageKind`] code: `Predict`, `Tangent`, `Adjoint` or `Shutdown`.
+    /// [`MessageKind`] code: `Predict`, `Tangent`, `Adjoint`, `Simulate` or `Shutdown`.
     pub kind: u32,
     /// Session nonce, from `Setup`.
     pub nonce: u64,
@@ -56,6 +56,8 @@ pub enum ToNode<'a> {
     /// Answer the transposed derivative of the last response for these weights on it
     /// (same layout as the predictions).
     Adjoint(Prediction<'a>),
+    /// Report as to a prediction, with the torques held (no solve).
+    Simulate(Prediction<'a>),
     /// Stop (sent with an empty payload).
     Shutdown {
         /// Session nonce.
@@ -72,11 +74,12 @@ impl<'a> ToNode<'a> {
     /// have the length its shape promises.
     pub fn header(&self) -> Result<PredictionHeader, ProtocolError> {
         Ok(match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) => {
+            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) | ToNode::Simulate(p) => {
                 check_len(p.shape, p.data)?;
                 let kind = match self {
                     ToNode::Tangent(_) => MessageKind::Tangent,
                     ToNode::Adjoint(_) => MessageKind::Adjoint,
+                    ToNode::Simulate(_) => MessageKind::Simulate,
                     _ => MessageKind::Predict,
                 };
                 PredictionHeader {
@@ -108,7 +111,9 @@ impl<'a> ToNode<'a> {
     /// The payload to send (empty for `Shutdown`).
     pub fn payload(&self) -> &'a [f64] {
         match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) => p.data,
+            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) | ToNode::Simulate(p) => {
+                p.data
+            }
             ToNode::Shutdown { .. } => &[],
         }
     }
@@ -116,7 +121,9 @@ impl<'a> ToNode<'a> {
     /// The receiver.
     pub fn subsystem(&self) -> SubsystemId {
         match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) => p.subsystem,
+            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) | ToNode::Simulate(p) => {
+                p.subsystem
+            }
             ToNode::Shutdown { subsystem, .. } => subsystem,
         }
     }
@@ -138,9 +145,10 @@ pub fn decode<'a>(
         });
     }
     let is_predict = match kind {
-        Some(MessageKind::Predict) | Some(MessageKind::Tangent) | Some(MessageKind::Adjoint) => {
-            true
-        }
+        Some(MessageKind::Predict)
+        | Some(MessageKind::Tangent)
+        | Some(MessageKind::Adjoint)
+        | Some(MessageKind::Simulate) => true,
         Some(MessageKind::Shutdown) => false,
         _ => {
             return Err(ProtocolError::UnexpectedKind {
@@ -172,6 +180,7 @@ pub fn decode<'a>(
         match kind {
             Some(MessageKind::Tangent) => ToNode::Tangent(p),
             Some(MessageKind::Adjoint) => ToNode::Adjoint(p),
+            Some(MessageKind::Simulate) => ToNode::Simulate(p),
             _ => ToNode::Predict(p),
         }
     } else {

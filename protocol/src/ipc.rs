@@ -978,6 +978,17 @@ impl CoordinatorLink {
         self.send_shaped(ToNode::Adjoint, subsystem, round, data)
     }
 
+    /// Sends the predictions of a start exchange (answered with the torques held); same
+    /// length rule as [`CoordinatorLink::send_prediction`].
+    pub fn send_simulate(
+        &self,
+        subsystem: SubsystemId,
+        round: u64,
+        data: &[f64],
+    ) -> Result<(), ProtocolError> {
+        self.send_shaped(ToNode::Simulate, subsystem, round, data)
+    }
+
     fn send_shaped<'a>(
         &self,
         kind: fn(Prediction<'a>) -> ToNode<'a>,

@@ -39,8 +39,8 @@ pub enum MessageKind {
     /// Coordinator -> node: stop now (empty payload); the hot-path twin of the control
     /// `Shutdown`, for a node that only watches its prediction channel.
     Shutdown = 2,
-    /// Node -> coordinator: the answer to a `Predict`, `Tangent` or `Adjoint` of the same
-    /// round.
+    /// Node -> coordinator: the answer to a `Predict`, `Tangent`, `Adjoint` or
+    /// `Simulate` of the same round.
     Response = 3,
     /// Coordinator -> node: prediction tangents for a round (same layout as `Predict`); the
     /// node answers with the directional derivative of its last response along them
@@ -51,6 +51,11 @@ pub enum MessageKind {
     /// weights on its predictions (the vector-Jacobian products of the `gradient` and
     /// `paper` coordination, `P^T e`). Added in protocol version 3.
     Adjoint = 5,
+    /// Coordinator -> node: predictions (same layout as `Predict`); the node answers as
+    /// to a `Predict` but with its torques held where they are: a simulation and adjoint
+    /// sweep of its local model, no solve (the exchanges of the consistent start).
+    /// Added in protocol version 3.
+    Simulate = 6,
 }
 
 impl MessageKind {
@@ -67,6 +72,7 @@ impl MessageKind {
             3 => Some(MessageKind::Response),
             4 => Some(MessageKind::Tangent),
             5 => Some(MessageKind::Adjoint),
+            6 => Some(MessageKind::Simulate),
             _ => None,
         }
     }

@@ -67,9 +67,10 @@ fn node_main(run: RunId, subsystem: SubsystemId) -> Result<u64, ProtocolError> {
             NodeEvent::Prediction(p) => {
                 let (round, first) =
                     match link.decode(&p, RoundRule::AtLeast(next_round), spec.prediction)? {
-                        ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) => {
-                            (p.round, p.data[0])
-                        }
+                        ToNode::Predict(p)
+                        | ToNode::Tangent(p)
+                        | ToNode::Adjoint(p)
+                        | ToNode::Simulate(p) => (p.round, p.data[0]),
                         ToNode::Shutdown { .. } => return Ok(answered),
                     };
                 drop(p);

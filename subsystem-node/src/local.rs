@@ -207,6 +207,54 @@ impl LocalProblem {
     /// local problem warm-started from the last round, and reports.
     pub fn respond(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Response> {
         self.check_sequences("prediction", first, second)?;
+        self.set_predictions(first, second);
+        let report = solve_with(
+            &self.problem,
+            &mut self.ocp,
+            &mut self.tau,
+            &self.options,
+            &mut self.curvature,
+        );
+        Ok(self.report(report))
+    }
+
+    /// What [`Self::respond`] reports, with the torques held where they are (no solve):
+    /// the simulation and the adjoint sweep of the local model at the current torques
+    /// for these predictions. The exchanges of the start (SPEC §7) are made of these:
+    /// with every subsystem at the initial torque guess, repeating them until the
+    /// predictions stop changing gives the interactions and prices of the coupled model
+    /// at the guess, computed by the subsystems themselves.
+    pub fn simulate(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Response> {
+        self.check_sequences("prediction", first, second)?;
+        self.set_predictions(first, second);
+        let start = std::time::Instant::now();
+        let cost = self.ocp.gradient(&self.tau).total();
+        let g = self.ocp.sweep().gradient();
+        let gradient_norm = g.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let status = if cost.is_finite() && gradient_norm.is_finite() {
+            crate::solver::SolveStatus::Converged
+        } else {
+            crate::solver::SolveStatus::Diverged
+        };
+        Ok(self.report(SolveReport {
+            status,
+            iterations: 0,
+            cost,
+            gradient_norm,
+            last_step: 0.0,
+            decrement: f64::NAN,
+            evaluations: 1,
+            seconds: start.elapsed().as_secs_f64(),
+        }))
+    }
+
+    /// Installs a round's predictions as the local problem's exogenous inputs. Whatever
+    /// was exact for the old inputs (the kept Hessian, its output Jacobians, their
+    /// factors) stays only as a model.
+    fn set_predictions(&mut self, first: &[f64], second: &[f64]) {
+        self.curvature.at.clear();
+        self.ocp.forget_arm_jacobian();
+        self.factors = None;
         let exo = &mut self.ocp.exogenous;
         match (self.subsystem, self.kind) {
             (Subsystem::Object, _) => {
@@ -234,17 +282,13 @@ impl LocalProblem {
                 exo.arm_price.extend_from_slice(second);
             }
         }
-        self.factors = None;
-        let report = solve_with(
-            &self.problem,
-            &mut self.ocp,
-            &mut self.tau,
-            &self.options,
-            &mut self.curvature,
-        );
+    }
+
+    /// The response from the workspace's last evaluation (at the current torques).
+    fn report(&self, report: SolveReport) -> Response {
         let sweep = self.ocp.sweep();
         let cost = sweep.cost();
-        Ok(match self.subsystem {
+        match self.subsystem {
             Subsystem::Object => Response {
                 positions: sweep.object_positions().to_vec(),
                 price: sweep.anchor_sensitivity().iter().map(|v| -v).collect(),
@@ -261,7 +305,7 @@ impl LocalProblem {
                 objective: cost.total(),
                 report,
             },
-        })
+        }
     }
 }
 

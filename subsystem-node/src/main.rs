@@ -210,7 +210,7 @@ impl Worker {
     }
 
     /// Solves round `round` and fills `self.payload`; returns the summary.
-    fn solve(&mut self, data: &[f64]) -> Result<SolveSummary, subsystem_node::Error> {
+    fn solve(&mut self, data: &[f64], hold: bool) -> Result<SolveSummary, subsystem_node::Error> {
         if self.trivial {
             self.payload.fill(0.0);
             return Ok(SolveSummary {
@@ -223,7 +223,11 @@ impl Worker {
         }
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
-        let r = self.local.respond(first, second)?;
+        let r = if hold {
+            self.local.simulate(first, second)?
+        } else {
+            self.local.respond(first, second)?
+        };
         self.fill(&r.positions, &r.price, &r.torques);
         Ok(summary(&r))
     }
@@ -274,6 +278,8 @@ enum Ask {
     Tangent,
     /// The transposed derivative of the last response.
     Adjoint,
+    /// Report with the torques held (a start exchange).
+    Simulate,
 }
 
 /// Response sequences: arms send positions, prices and torques; the object no torques.
@@ -359,6 +365,7 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
                 Ok(ToNode::Predict(p)) => (p, Ask::Solve),
                 Ok(ToNode::Tangent(p)) => (p, Ask::Tangent),
                 Ok(ToNode::Adjoint(p)) => (p, Ask::Adjoint),
+                Ok(ToNode::Simulate(p)) => (p, Ask::Simulate),
                 Ok(ToNode::Shutdown { round, .. }) => {
                     return Ok(End::Shutdown(format!(
                         "shutdown on the prediction channel at round {round}"
@@ -384,7 +391,8 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
             _ => {}
         }
         let answer = match ask {
-            Ask::Solve => worker.solve(prediction.data),
+            Ask::Solve => worker.solve(prediction.data, false),
+            Ask::Simulate => worker.solve(prediction.data, true),
             Ask::Tangent | Ask::Adjoint => worker.derivative(prediction.data, ask),
         };
         match answer {

@@ -103,6 +103,14 @@ impl Ocp {
         }
     }
 
+    /// Marks the recorded output derivatives as not exact any more (the exogenous
+    /// inputs changed).
+    pub fn forget_arm_jacobian(&mut self) {
+        if let Some(j) = self.arm_jacobian.as_mut() {
+            j.at.clear();
+        }
+    }
+
     /// The output derivatives of the last [`Self::hessian`], if recorded.
     pub fn arm_jacobian(&self) -> Option<&ArmJacobian> {
         self.arm_jacobian.as_ref().filter(|j| !j.at.is_empty())

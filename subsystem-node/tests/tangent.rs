@@ -101,7 +101,7 @@ fn check(name: &str, subsystem: Subsystem, kind: LocalKind, seed: u64) {
     let t = local.tangent(&d1, &d2).unwrap();
     let solution = local.torques().to_vec();
     let eps = 1e-4;
-    let mut at = |s: f64| {
+    let at = |s: f64| {
         let mut l = local.clone();
         l.set_torques(&solution).unwrap();
         let f: Vec<f64> = first.iter().zip(&d1).map(|(a, b)| a + s * b).collect();
