@@ -52,6 +52,10 @@ pub struct CoordinationArgs {
     /// Wall-clock budget of the coordination (s).
     #[arg(long, default_value_t = 600.0)]
     pub max_seconds: f64,
+    /// Start from the coordinator's coupled sweep instead of the subsystems' exchanges
+    /// (the benchmark's floor).
+    #[arg(long, hide = true)]
+    pub coupled_start: bool,
 }
 
 impl CoordinationArgs {
@@ -77,6 +81,7 @@ impl CoordinationArgs {
             tolerance: self.tolerance,
             max_iterations: self.max_iterations,
             max_seconds: self.max_seconds,
+            coupled_start: self.coupled_start,
             ..CoordinationOptions::default()
         }
     }

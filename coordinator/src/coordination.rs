@@ -124,6 +124,11 @@ pub struct CoordinationOptions {
     pub max_seconds: f64,
     /// Stalled when the best error has not improved for this many iterations.
     pub stall_iterations: usize,
+    /// Take the start from the coordinator's coupled sweep at the guess instead of the
+    /// subsystems' exchanges (for the benchmark's floor, whose trivial nodes would
+    /// make the exchanges settle at a fixed point at once).
+    #[serde(default)]
+    pub coupled_start: bool,
 }
 
 impl Default for CoordinationOptions {
@@ -134,6 +139,7 @@ impl Default for CoordinationOptions {
             max_iterations: 500,
             max_seconds: 600.0,
             stall_iterations: 60,
+            coupled_start: false,
         }
     }
 }
@@ -516,7 +522,11 @@ pub fn coordinate(
     transport: &mut dyn Transport,
     options: &CoordinationOptions,
 ) -> Result<CoordinationResult> {
-    run(problem, transport, options, None)
+    if options.coupled_start {
+        run(problem, transport, options, Some(&initial_guess(problem)))
+    } else {
+        run(problem, transport, options, None)
+    }
 }
 
 /// As [`coordinate`], with the start's consistent predictions taken at the torques
@@ -577,8 +587,7 @@ fn run(
     let (guess, w, start_rounds) = match start {
         None => {
             // Start: the subsystems' own exchanges at the initial guess.
-            match start_by_exchanges(problem, &layout, &mut builder, transport, &z0, &mut rounds)
-            {
+            match start_by_exchanges(problem, &layout, &mut builder, transport, &z0, &mut rounds) {
                 Ok((w, n)) => (initial_guess(problem), w, n),
                 Err(e) => {
                     // A non-finite answer ends the run as diverged, as in the iterations.

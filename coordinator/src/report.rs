@@ -155,6 +155,9 @@ pub struct RunResult {
     pub centralized: Option<CentralizedSummary>,
     /// Wall time of the run (s).
     pub wall_seconds: f64,
+    /// Wall time of the coordination alone, start exchanges included (s; 0 for the
+    /// centralised solve alone).
+    pub coordination_seconds: f64,
 }
 
 fn per_arm(problem: &Problem, tau: &[f64]) -> Vec<Vec<[f64; 2]>> {
@@ -196,6 +199,7 @@ impl RunResult {
             processes: Vec::new(),
             centralized: None,
             wall_seconds: 0.0,
+            coordination_seconds: 0.0,
         }
     }
 
@@ -235,6 +239,7 @@ impl RunResult {
         r.rounds = c.rounds;
         r.start_rounds = c.start_rounds;
         r.wall_seconds = c.seconds;
+        r.coordination_seconds = c.seconds;
         r
     }
 

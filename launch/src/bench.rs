@@ -178,7 +178,8 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
     };
     // The same processes, message sizes and coordinator update (anderson) as the
     // measured rounds; only the local computation is trivial (the nodes answer zeros at
-    // once, so the run never converges: it ends at its budget or as stalled).
+    // once; the start comes from the coordinator's coupled sweep, since exchanges with
+    // such nodes settle at once at a fixed point).
     say("the floor: the same rounds with nodes that answer at once");
     let floor = launch_run(
         out,
@@ -192,6 +193,7 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             "--tolerance",
             "1e-300",
             "--trivial-nodes",
+            "--coupled-start",
         ],
     )?;
     say("dual-arm with the default method as processes");
@@ -215,7 +217,8 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         floor_median: fm,
         overhead_ratio: (im - pm) / im,
         floor_ratio: (im - compute) / fm,
-        default_seconds: column(&default, "seconds").iter().sum(),
+        // The coordination's wall time, the start exchanges included.
+        default_seconds: default["coordination_seconds"].as_f64().unwrap_or(f64::NAN),
         default_iterations: default["iterations"].as_u64().unwrap_or(0),
         default_relative_gap: default["relative_gap"].as_f64().unwrap_or(f64::NAN),
     };
@@ -229,7 +232,7 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         let name = format!("ring-{n}");
         say(&format!("{name} as {} processes", n + 2));
         let r = launch_run(out, &name, &[&name])?;
-        let seconds: f64 = column(&r, "seconds").iter().sum();
+        let seconds = r["coordination_seconds"].as_f64().unwrap_or(f64::NAN);
         let central_seconds = r["centralized"]["seconds"].as_f64().unwrap_or(f64::NAN);
         scaling.push(Scaling {
             scenario: name,
