@@ -175,15 +175,16 @@ impl Transport for Replay<'_> {
     }
 }
 
-/// Per outer iteration: its wall time less the transport's time in its rounds.
+/// Per outer iteration: its wall time less the transport's time in its rounds (the
+/// start exchanges come first and belong to no iteration).
 fn own_seconds(result: &CoordinationResult, spent: &[Duration]) -> Vec<f64> {
     let rounds: usize = result.history.iter().map(|r| r.inner_rounds).sum();
     assert_eq!(
-        rounds,
+        result.start_rounds + rounds,
         spent.len(),
-        "rounds outside the recorded iterations"
+        "rounds outside the start and the recorded iterations"
     );
-    let mut at = 0;
+    let mut at = result.start_rounds;
     result
         .history
         .iter()
