@@ -418,18 +418,18 @@ impl RequestBuilder {
         }
     }
 
-    fn requests(&self, na: usize) -> Vec<Request<'_>> {
+    fn requests(&self, na: usize, kind: RequestKind) -> Vec<Request<'_>> {
         let mut v: Vec<Request<'_>> = (0..na)
             .map(|a| Request {
                 subsystem: Subsystem::Arm(a),
-                kind: RequestKind::Solve,
+                kind,
                 first: &self.arm_first[a],
                 second: &self.arm_second[a],
             })
             .collect();
         v.push(Request {
             subsystem: Subsystem::Object,
-            kind: RequestKind::Solve,
+            kind,
             first: &self.object_first,
             second: &self.object_second,
         });
@@ -1004,17 +1004,8 @@ fn start_by_exchanges(
     let mut f = vec![0.0; layout.len()];
     for _ in 0..MAX_START_ROUNDS {
         builder.build(problem, layout, &w);
-        let requests: Vec<Request<'_>> = builder
-            .requests(layout.arms)
-            .into_iter()
-            .map(|r| Request {
-                kind: RequestKind::Simulate,
-                ..r
-            })
-            .collect();
-        let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
-        *rounds += 1;
-        check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
+        let requests = builder.requests(layout.arms, RequestKind::Simulate);
+        let responses = exchange(transport, layout, &requests, rounds)?;
         response_vector(layout, &responses, &mut f);
         let settled = layout
             .position_ranges()
@@ -1038,6 +1029,19 @@ fn start_by_exchanges(
     })
 }
 
+/// One round trip of `requests` as round `rounds + 1`: exchanges, counts, checks.
+fn exchange(
+    transport: &mut dyn Transport,
+    layout: &Layout,
+    requests: &[Request<'_>],
+    rounds: &mut usize,
+) -> Result<Vec<Response>> {
+    let responses = transport.exchange(*rounds as u64 + 1, requests)?;
+    *rounds += 1;
+    check_responses(&responses, requests, *rounds as u64, layout.seq)?;
+    Ok(responses)
+}
+
 /// One solve round at `w`: builds every subsystem's predictions, exchanges, checks.
 fn solve_round(
     problem: &Problem,
@@ -1048,11 +1052,26 @@ fn solve_round(
     rounds: &mut usize,
 ) -> Result<Vec<Response>> {
     builder.build(problem, layout, w);
-    let requests = builder.requests(layout.arms);
-    let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
-    *rounds += 1;
-    check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
-    Ok(responses)
+    let requests = builder.requests(layout.arms, RequestKind::Solve);
+    exchange(transport, layout, &requests, rounds)
+}
+
+/// A solve round at the trial predictions `w` and the scaled norm `|S e(w)|` of the
+/// error it shows.
+fn trial_error(
+    problem: &Problem,
+    layout: &Layout,
+    builder: &mut RequestBuilder,
+    transport: &mut dyn Transport,
+    w: &[f64],
+    scale: &[f64],
+    rounds: &mut usize,
+) -> Result<(Vec<Response>, f64)> {
+    let responses = solve_round(problem, layout, builder, transport, w, rounds)?;
+    let mut f = vec![0.0; layout.len()];
+    response_vector(layout, &responses, &mut f);
+    let e: Vec<f64> = f.iter().zip(w).map(|(a, b)| a - b).collect();
+    Ok((responses, scaled_norm(&e, scale)))
 }
 
 /// `F(w)` from a solve round's responses.
@@ -1104,18 +1123,9 @@ fn jacobian_vector(
     } else {
         layout.arms + 1
     };
-    let requests: Vec<Request<'_>> = builder
-        .requests(layout.arms)
-        .into_iter()
-        .take(answering)
-        .map(|r| Request {
-            kind: RequestKind::Tangent,
-            ..r
-        })
-        .collect();
-    let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
-    *rounds += 1;
-    check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
+    let mut requests = builder.requests(layout.arms, RequestKind::Tangent);
+    requests.truncate(answering);
+    let responses = exchange(transport, layout, &requests, rounds)?;
     let mut out = vec![0.0; layout.len()];
     response_vector(layout, &responses, &mut out);
     Ok(out)
@@ -1252,13 +1262,10 @@ fn newton_krylov_step(
     }
     let e_norm = scaled_norm(e, scale);
     let mut t = 1.0;
-    let mut f_trial = vec![0.0; layout.len()];
     for _ in 0..8 {
         let trial: Vec<f64> = w.iter().zip(&d).map(|(a, b)| a + t * b).collect();
-        let responses = solve_round(problem, layout, builder, transport, &trial, rounds)?;
-        response_vector(layout, &responses, &mut f_trial);
-        let e_trial: Vec<f64> = f_trial.iter().zip(&trial).map(|(a, b)| a - b).collect();
-        let n_trial = scaled_norm(&e_trial, scale);
+        let (responses, n_trial) =
+            trial_error(problem, layout, builder, transport, &trial, scale, rounds)?;
         tracing::debug!(
             t,
             e_norm,
@@ -1333,9 +1340,7 @@ fn vector_jacobian(
         first: &v[layout.r()],
         second: price(layout.sigma()),
     });
-    let responses = transport.exchange(*rounds as u64 + 1, &requests)?;
-    *rounds += 1;
-    check_responses(&responses, &requests, *rounds as u64, layout.seq)?;
+    let responses = exchange(transport, layout, &requests, rounds)?;
     // Arm a's first input is r^, its second K_a sigma^; the object's first is
     // sum_a K_a z^_oa, its second sum_a beta^_a.
     let mut out = vec![0.0; layout.len()];
@@ -1396,13 +1401,10 @@ fn gradient_step(
         "gradient step: exact line search on the linearised error"
     );
     let mut t = 1.0;
-    let mut f_trial = vec![0.0; layout.len()];
     for _ in 0..8 {
         let trial: Vec<f64> = w.iter().zip(&g).map(|(a, b)| a - t * eta * b).collect();
-        let responses = solve_round(problem, layout, builder, transport, &trial, rounds)?;
-        response_vector(layout, &responses, &mut f_trial);
-        let e_trial: Vec<f64> = f_trial.iter().zip(&trial).map(|(a, b)| a - b).collect();
-        let n_trial = scaled_norm(&e_trial, scale);
+        let (responses, n_trial) =
+            trial_error(problem, layout, builder, transport, &trial, scale, rounds)?;
         if n_trial.is_finite() && n_trial < e_norm {
             return Ok(Some(NewtonKrylovStep {
                 w: trial,

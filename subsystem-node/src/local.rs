@@ -397,32 +397,15 @@ impl LocalProblem {
             let rhs = nalgebra::DVector::from_iterator(n, gu.iter().map(|v| -v));
             let dtau = self.solve_hessian(&rhs)?;
             torques = dtau.iter().copied().collect();
-            match self.ocp.arm_jacobian().filter(|j| j.at == tau) {
-                // The Hessian's sweeps recorded the outputs' torque derivatives.
-                Some(j) => {
-                    let p_tau = &j.positions * &dtau;
-                    let z_tau = &j.input_sensitivity * &dtau;
-                    for (a, b) in positions.iter_mut().zip(p_tau.iter()) {
-                        *a += b;
-                    }
-                    for (a, b) in price.iter_mut().zip(z_tau.iter()) {
-                        *a -= b;
-                    }
-                }
-                None => {
-                    let (_, p_tau, b_tau) = pick(self.ocp.directional(
-                        &self.problem,
-                        &tau,
-                        &torques,
-                        &Exogenous::default(),
-                    ));
-                    for (a, b) in positions.iter_mut().zip(&p_tau) {
-                        *a += b;
-                    }
-                    for (a, b) in price.iter_mut().zip(&b_tau) {
-                        *a += b;
-                    }
-                }
+            // The Hessian's sweeps recorded the outputs' torque derivatives.
+            let j = self.output_jacobian()?;
+            let p_tau = &j.positions * &dtau;
+            let z_tau = &j.input_sensitivity * &dtau;
+            for (a, b) in positions.iter_mut().zip(p_tau.iter()) {
+                *a += b;
+            }
+            for (a, b) in price.iter_mut().zip(z_tau.iter()) {
+                *a -= b;
             }
         }
         Ok(Tangent {
@@ -450,15 +433,30 @@ impl LocalProblem {
             })
     }
 
+    /// The output derivatives recorded with the exact Hessian at the last solution
+    /// (formed if needed).
+    fn output_jacobian(&mut self) -> crate::Result<&crate::ocp::ArmJacobian> {
+        self.factorise();
+        let tau = &self.tau;
+        self.ocp
+            .arm_jacobian()
+            .filter(|j| &j.at == tau)
+            .ok_or_else(|| {
+                crate::Error::NonFinite(format!("{}: no output Jacobian", self.subsystem))
+            })
+    }
+
     /// Forms (if needed) and factorises the exact local Hessian at the last solution,
     /// recording its output derivatives on the way.
     fn factorise(&mut self) {
         if self.factors.is_none() {
             let c = &mut self.curvature;
             if !c.exact_at(&self.tau) || self.ocp.arm_jacobian().is_none_or(|j| j.at != self.tau) {
-                self.ocp.hessian(&self.problem, &self.tau, &mut c.matrix);
-                c.at.clone_from(&self.tau);
-                c.formed += 1;
+                let mut obj = crate::solver::OcpObjective {
+                    problem: &self.problem,
+                    ocp: &mut self.ocp,
+                };
+                c.form(&mut obj, &self.tau);
             }
             self.factors = Some(c.matrix.clone().lu());
         }
@@ -522,23 +520,13 @@ impl LocalProblem {
             )
         };
         if !tau.is_empty() {
-            // The output Jacobians come with the Hessian.
-            self.factorise();
-            let j = self
-                .ocp
-                .arm_jacobian()
-                .filter(|j| j.at == tau)
-                .ok_or_else(|| {
-                    crate::Error::NonFinite(format!("{}: no output Jacobian", self.subsystem))
-                })?;
+            let j = self.output_jacobian()?;
             let vp = nalgebra::DVector::from_column_slice(v_positions);
             let vb = nalgebra::DVector::from_column_slice(v_price);
             let rhs = j.positions.tr_mul(&vp) - j.input_sensitivity.tr_mul(&vb);
-            let (zq, pq) = {
-                let q = self.solve_hessian(&rhs)?;
-                let j = self.ocp.arm_jacobian().expect("checked above");
-                (&j.input_sensitivity * &q, &j.positions * &q)
-            };
+            let q = self.solve_hessian(&rhs)?;
+            let j = self.output_jacobian()?;
+            let (zq, pq) = (&j.input_sensitivity * &q, &j.positions * &q);
             for (a, b) in first.iter_mut().zip(zq.iter()) {
                 *a -= b;
             }

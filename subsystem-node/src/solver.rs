@@ -249,7 +249,7 @@ impl Curvature {
         n > 0 && self.matrix.nrows() == n && self.matrix.iter().all(|v| v.is_finite())
     }
 
-    fn form(&mut self, obj: &mut dyn Objective, x: &[f64]) {
+    pub(crate) fn form(&mut self, obj: &mut dyn Objective, x: &[f64]) {
         obj.hessian(x, &mut self.matrix);
         self.at.clear();
         self.at.extend_from_slice(x);
