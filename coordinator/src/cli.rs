@@ -9,8 +9,8 @@ use crate::coordination::{CoordinationOptions, Method};
 /// Coordination methods (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum MethodArg {
-    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds), with Anderson
-    /// steps where Newton's last step cut the error by less than a fifth (default).
+    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds); where Newton's
+    /// last step cut the error by less than a fifth, an Anderson step competes (default).
     NewtonKrylov,
     /// Anderson acceleration of the damped map, object-aware local problems.
     Anderson,

@@ -5,7 +5,7 @@
 //!
 //! | method | local problems | `w` | update |
 //! |---|---|---|---|
-//! | `newton-krylov` (default) | object-aware | `(z^_oi, beta^_i)` per arm | GMRES on `(dF/dw - I) d = -e` with tangent rounds, trust radius, backtracking on `|e|`; an Anderson step where Newton's last step cut the error by less than a fifth |
+//! | `newton-krylov` (default) | object-aware | `(z^_oi, beta^_i)` per arm | GMRES on `(dF/dw - I) d = -e` with tangent rounds, trust radius, backtracking on `|e|`; where Newton's last step cut the error by less than a fifth, the Anderson step competes with Newton's (one more solve round) |
 //! | `anderson` | object-aware | same | Anderson(depth) on `G(w) = w + omega e(w)`, `omega = 1/n` |
 //! | `relaxation` | object-aware | same | `w <- w + omega e` |
 //! | `paper` | price-only, prices 0 | `(r^, z^_oi)` | `w <- w + omega e` (the interaction-prediction iteration with prices fixed at zero) |
@@ -746,33 +746,6 @@ fn run(
         let w_new = match method {
             Method::Anderson { .. } => anderson.next(&w, &g, &scale),
             Method::NewtonKrylov { .. }
-                if last_residual
-                    .is_some_and(|last| scaled_norm(&e, &scale) > ANDERSON_SWITCH * last) =>
-            {
-                // Newton's last step cut the error by less than a fifth: an Anderson step (whose history holds
-                // every iterate, Newton's included) for this iteration.
-                last_residual = Some(scaled_norm(&e, &scale));
-                let mut next = anderson.next(
-                    &w,
-                    &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
-                    &scale,
-                );
-                // The trust radius holds for this step too.
-                let cap = radius * sq(&w).sqrt().max(1.0);
-                let d: f64 = next
-                    .iter()
-                    .zip(&w)
-                    .map(|(a, b)| (a - b).powi(2))
-                    .sum::<f64>()
-                    .sqrt();
-                if d > cap {
-                    for (n, o) in next.iter_mut().zip(&w) {
-                        *n = o + (*n - o) * cap / d;
-                    }
-                }
-                next
-            }
-            Method::NewtonKrylov { .. }
             | Method::Newton { .. }
             | Method::Gradient
             | Method::Paper { omega: None } => {
@@ -780,17 +753,24 @@ fn run(
                 let stepped = match method {
                     Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
                         let residual = scaled_norm(&e, &scale);
-                        anderson.next(
+                        let mut candidate = anderson.next(
                             &w,
                             &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
                             &scale,
                         );
+                        // Newton's last step cut the error by less than a fifth: the
+                        // Anderson step (whose history holds every iterate, Newton's
+                        // included) competes with this iteration's Newton step.
+                        let compete = matches!(method, Method::NewtonKrylov { .. })
+                            && last_residual.is_some_and(|last| residual > ANDERSON_SWITCH * last);
                         last_residual = Some(residual);
                         let rho = residual / *first_residual.get_or_insert(residual.max(1e-300));
                         // Eisenstat–Walker-like: the relative error itself (measured: the
                         // square root cost ring-4 two more outer iterations at the end).
                         let forcing = rho.clamp(1e-10, 0.1);
-                        newton_krylov_step(
+                        // The trust radius holds for the Anderson step too.
+                        let cap = radius * sq(&w).sqrt().max(1.0);
+                        let newton = newton_krylov_step(
                             problem,
                             &layout,
                             &mut builder,
@@ -802,7 +782,53 @@ fn run(
                             forcing,
                             &mut radius,
                             &mut rounds,
-                        )
+                        );
+                        match newton {
+                            Ok(step) if compete => {
+                                let d: f64 = candidate
+                                    .iter()
+                                    .zip(&w)
+                                    .map(|(a, b)| (a - b).powi(2))
+                                    .sum::<f64>()
+                                    .sqrt();
+                                if d > cap {
+                                    for (n, o) in candidate.iter_mut().zip(&w) {
+                                        *n = o + (*n - o) * cap / d;
+                                    }
+                                }
+                                trial_error(
+                                    problem,
+                                    &layout,
+                                    &mut builder,
+                                    transport,
+                                    &candidate,
+                                    &scale,
+                                    &mut rounds,
+                                )
+                                .map(|(responses, n_anderson)| {
+                                    let n_newton = step.error.unwrap_or(f64::INFINITY);
+                                    tracing::debug!(
+                                        n_anderson,
+                                        n_newton,
+                                        "the Anderson step competes with Newton's"
+                                    );
+                                    if n_anderson * NEWTON_MARGIN < n_newton {
+                                        NewtonKrylovStep {
+                                            w: candidate,
+                                            responses: Some(responses),
+                                            error: Some(n_anderson),
+                                            rounds: rounds - before,
+                                        }
+                                    } else {
+                                        NewtonKrylovStep {
+                                            rounds: rounds - before,
+                                            ..step
+                                        }
+                                    }
+                                })
+                            }
+                            other => other,
+                        }
                     }
                     _ => gradient_step(
                         problem,
@@ -824,6 +850,7 @@ fn run(
                             NewtonKrylovStep {
                                 w: w.clone(),
                                 responses: None,
+                                error: None,
                                 rounds: rounds - before,
                             }
                         })
@@ -1104,6 +1131,8 @@ struct NewtonKrylovStep {
     /// The solve round at the new `w` (from the line search), reused as the next
     /// iteration's round.
     responses: Option<Vec<Response>>,
+    /// `|S e|` at the new `w` when the round was made.
+    error: Option<f64>,
     rounds: usize,
 }
 
@@ -1206,10 +1235,17 @@ fn gmres(
     Ok((x, k))
 }
 
-/// Newton–Krylov takes an Anderson step in an iteration whose error is more than this
-/// fraction of the previous one (measured: 0.5 and 0.8 both converge on dual-arm and
-/// ring-4/8/16, 0.8 in fewer iterations; 0.9 lets ring-8 crawl for 50 iterations).
+/// In an iteration whose error is more than this fraction of the previous one,
+/// Newton–Krylov's Anderson step competes with its Newton step (measured with an
+/// Anderson step taken outright: 0.5 and 0.8 both converge on dual-arm and ring-4/8/16,
+/// 0.8 in fewer iterations; 0.9 lets ring-8 crawl for 50 iterations).
 const ANDERSON_SWITCH: f64 = 0.8;
+
+/// Where the two compete, Newton's step is taken only if its error is below this
+/// fraction of the Anderson step's (measured at the first competition: Newton's error
+/// 0.54 of Anderson's on ring-4, where Newton is the better step, and 0.98 on ring-8,
+/// where taking it costs 4 more outer iterations).
+const NEWTON_MARGIN: f64 = 0.75;
 
 /// Starting trust radius of Newton–Krylov on the relative step `|d| / max(|w|, 1)`.
 const START_RADIUS: f64 = 0.1;
@@ -1285,6 +1321,7 @@ fn newton_krylov_step(
             return Ok(NewtonKrylovStep {
                 w: trial,
                 responses: Some(responses),
+                error: Some(n_trial),
                 rounds: *rounds - start_rounds,
             });
         }
@@ -1296,6 +1333,7 @@ fn newton_krylov_step(
     Ok(NewtonKrylovStep {
         w: w.iter().zip(e).map(|(a, b)| a + b / n).collect(),
         responses: None,
+        error: None,
         rounds: *rounds - start_rounds,
     })
 }
@@ -1409,6 +1447,7 @@ fn gradient_step(
             return Ok(Some(NewtonKrylovStep {
                 w: trial,
                 responses: Some(responses),
+                error: Some(n_trial),
                 rounds: *rounds - start_rounds,
             }));
         }

@@ -29,7 +29,10 @@ fn max_diff(a: &[f64], b: &[f64]) -> f64 {
         .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
 }
 
-fn agrees_with_centralized(name: &str, method: Method) {
+fn agrees_with_centralized(
+    name: &str,
+    method: Method,
+) -> coordinator::coordination::CoordinationResult {
     let (p, central) = setup(name);
     let options = CoordinationOptions {
         method,
@@ -52,16 +55,38 @@ fn agrees_with_centralized(name: &str, method: Method) {
     );
     assert!(gap <= 1e-8, "{name}: relative J gap {gap:e}");
     assert!(dtau <= 1e-6, "{name}: torques differ by {dtau:e}");
+    r
+}
+
+/// The paper's "few iterations" (issue #7): at most 6 outer iterations to NSSE 1e-6 and
+/// 10 to the full stopping test.
+fn in_few_iterations(name: &str, r: &coordinator::coordination::CoordinationResult) {
+    let first = r
+        .history
+        .iter()
+        .position(|h| h.nsse_z.max(h.nsse_beta.unwrap_or(0.0)) <= 1e-6)
+        .map(|i| i + 1);
+    eprintln!(
+        "{name}: NSSE 1e-6 at iteration {first:?}, {} in all",
+        r.iterations
+    );
+    assert!(
+        first.is_some_and(|i| i <= 6),
+        "{name}: NSSE 1e-6 at {first:?}"
+    );
+    assert!(r.iterations <= 10, "{name}: {} iterations", r.iterations);
 }
 
 #[test]
 fn default_agrees_with_centralized_on_dual_arm() {
-    agrees_with_centralized("dual-arm", Method::default());
+    let r = agrees_with_centralized("dual-arm", Method::default());
+    in_few_iterations("dual-arm", &r);
 }
 
 #[test]
 fn default_agrees_with_centralized_on_ring_4() {
-    agrees_with_centralized("ring-4", Method::default());
+    let r = agrees_with_centralized("ring-4", Method::default());
+    in_few_iterations("ring-4", &r);
 }
 
 #[test]
