@@ -806,7 +806,10 @@ fn run(
                                     &mut rounds,
                                 )
                                 .map(|(responses, n_anderson)| {
-                                    let n_newton = step.error.unwrap_or(f64::INFINITY);
+                                    // A Newton step whose line search found no decrease
+                                    // (the damped fixed-point step, not evaluated) loses
+                                    // only to an Anderson step that lowers the error.
+                                    let n_newton = step.error.unwrap_or(residual / NEWTON_MARGIN);
                                     tracing::debug!(
                                         n_anderson,
                                         n_newton,
