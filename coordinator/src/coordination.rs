@@ -255,6 +255,53 @@ pub struct CoordinationResult {
     pub trajectory: Trajectory,
     /// Wall time (s).
     pub seconds: f64,
+    /// Every round trip in order: what it asked and how long it took.
+    pub round_times: Vec<RoundTime>,
+}
+
+/// One round trip to the subsystems.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RoundTime {
+    /// What the round asked.
+    pub kind: RequestKind,
+    /// Wall time from sending the requests to the last response (s).
+    pub seconds: f64,
+}
+
+/// Count and quantiles of round-trip times.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RoundStats {
+    /// Rounds.
+    pub count: usize,
+    /// Median (s).
+    pub median_seconds: f64,
+    /// 90th percentile (s).
+    pub p90_seconds: f64,
+    /// Sum (s).
+    pub total_seconds: f64,
+}
+
+impl RoundStats {
+    /// Statistics of the rounds `times` of which `kind` is `None` (all) or the given one;
+    /// `None` when there are none.
+    pub fn of(times: &[RoundTime], kind: Option<RequestKind>) -> Option<Self> {
+        let mut v: Vec<f64> = times
+            .iter()
+            .filter(|t| kind.is_none_or(|k| t.kind == k))
+            .map(|t| t.seconds)
+            .collect();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        let q = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Some(Self {
+            count: v.len(),
+            median_seconds: q(0.5),
+            p90_seconds: q(0.9),
+            total_seconds: v.iter().sum(),
+        })
+    }
 }
 
 /// Interaction and price predictions: the vector `w` and its layout.
@@ -540,10 +587,48 @@ pub fn coordinate_from(
     run(problem, transport, options, Some(start))
 }
 
+/// Times every round trip of the transport it wraps.
+struct Timed<'a> {
+    inner: &'a mut dyn Transport,
+    rounds: Vec<RoundTime>,
+}
+
+impl Transport for Timed<'_> {
+    fn exchange(&mut self, round: u64, requests: &[Request<'_>]) -> Result<Vec<Response>> {
+        let t = Instant::now();
+        let out = self.inner.exchange(round, requests);
+        self.rounds.push(RoundTime {
+            kind: requests.first().map(|r| r.kind).unwrap_or_default(),
+            seconds: t.elapsed().as_secs_f64(),
+        });
+        out
+    }
+
+    fn shutdown(&mut self, reason: &str) {
+        self.inner.shutdown(reason)
+    }
+}
+
+/// The coordination loop, with every round trip timed.
+fn run(
+    problem: &Problem,
+    transport: &mut dyn Transport,
+    options: &CoordinationOptions,
+    start: Option<&[f64]>,
+) -> Result<CoordinationResult> {
+    let mut timed = Timed {
+        inner: transport,
+        rounds: Vec::new(),
+    };
+    let mut result = run_untimed(problem, &mut timed, options, start)?;
+    result.round_times = timed.rounds;
+    Ok(result)
+}
+
 /// The coordination loop; `start`: `None` for the initial guess with the start computed
 /// by the subsystems' exchanges, or torques at which the coordinator computes it with
 /// one coupled sweep.
-fn run(
+fn run_untimed(
     problem: &Problem,
     transport: &mut dyn Transport,
     options: &CoordinationOptions,
@@ -606,6 +691,7 @@ fn run(
                         cost,
                         trajectory,
                         seconds: t0.elapsed().as_secs_f64(),
+                        round_times: Vec::new(),
                     });
                 }
             }
@@ -972,6 +1058,7 @@ fn run(
         cost,
         trajectory,
         seconds: t0.elapsed().as_secs_f64(),
+        round_times: Vec::new(),
     })
 }
 

@@ -1,13 +1,16 @@
 //! `result.json`: what a run computed, in one serde type shared by every binary.
 //! Non-finite numbers are written as `null` (serde_json's rule), never as NaN.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 use subsystem_node::model::Problem;
 use subsystem_node::sweep::CostParts;
 use subsystem_node::trajectory::Trajectory;
 
 use crate::centralized::{CentralizedSolution, Conditioning};
-use crate::coordination::{CoordinationResult, IterationRecord};
+use crate::coordination::{CoordinationResult, IterationRecord, RoundStats};
+use crate::transport::RequestKind;
 
 /// Above this torque difference (N m) from the centralised solution a result also
 /// carries [`RunResult::verification`].
@@ -149,6 +152,9 @@ pub struct RunResult {
     pub rounds: usize,
     /// Of those, the exchanges that computed the consistent start (SPEC §7).
     pub start_rounds: usize,
+    /// Round-trip times: of all rounds (`all`) and per kind (`solve`, `tangent`,
+    /// `adjoint`, `simulate`), the kinds a run did not use left out.
+    pub round_times: BTreeMap<String, RoundStats>,
     /// The processes of the run (empty in-process).
     pub processes: Vec<ProcessInfo>,
     /// The centralised solve (alone or beside the hierarchical run).
@@ -196,6 +202,7 @@ impl RunResult {
             history: Vec::new(),
             rounds: 0,
             start_rounds: 0,
+            round_times: BTreeMap::new(),
             processes: Vec::new(),
             centralized: None,
             wall_seconds: 0.0,
@@ -238,6 +245,18 @@ impl RunResult {
         r.history = c.history.clone();
         r.rounds = c.rounds;
         r.start_rounds = c.start_rounds;
+        let kinds = [
+            RequestKind::Solve,
+            RequestKind::Tangent,
+            RequestKind::Adjoint,
+            RequestKind::Simulate,
+        ];
+        r.round_times = std::iter::once(("all", None))
+            .chain(kinds.iter().map(|k| (k.name(), Some(*k))))
+            .filter_map(|(name, kind)| {
+                RoundStats::of(&c.round_times, kind).map(|s| (name.to_string(), s))
+            })
+            .collect();
         r.wall_seconds = c.seconds;
         r.coordination_seconds = c.seconds;
         r

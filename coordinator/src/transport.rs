@@ -27,6 +27,18 @@ pub enum RequestKind {
     Simulate,
 }
 
+impl RequestKind {
+    /// The kind's name in `result.json`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            RequestKind::Solve => "solve",
+            RequestKind::Tangent => "tangent",
+            RequestKind::Adjoint => "adjoint",
+            RequestKind::Simulate => "simulate",
+        }
+    }
+}
+
 /// Predictions (or their tangents) for one subsystem for one round (the two sequences
 /// of `subsystem_node::local`'s table).
 #[derive(Debug, Clone, Copy)]

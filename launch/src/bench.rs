@@ -46,6 +46,9 @@ struct RoundCost {
     /// stopping test (s), iterations, relative gap.
     default_seconds: f64,
     default_iterations: u64,
+    /// Its round trips and their median time (s).
+    default_rounds: u64,
+    default_median_round_seconds: f64,
     default_relative_gap: f64,
 }
 
@@ -60,6 +63,8 @@ struct Scaling {
     seconds: f64,
     /// Median outer-iteration time (s).
     median_iteration_seconds: f64,
+    /// Median of every round trip's time (start, solve and tangent rounds alike, s).
+    median_round_seconds: f64,
     /// Sum over iterations of the slowest local solve (s): the wall time with one core
     /// per process, less the tangent rounds and the coordinator's updates.
     critical_path_seconds: f64,
@@ -220,6 +225,10 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         // The coordination's wall time, the start exchanges included.
         default_seconds: default["coordination_seconds"].as_f64().unwrap_or(f64::NAN),
         default_iterations: default["iterations"].as_u64().unwrap_or(0),
+        default_rounds: default["rounds"].as_u64().unwrap_or(0),
+        default_median_round_seconds: default["round_times"]["all"]["median_seconds"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
         default_relative_gap: default["relative_gap"].as_f64().unwrap_or(f64::NAN),
     };
     let sizes: &[usize] = if args.quick {
@@ -241,6 +250,9 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             rounds: r["rounds"].as_u64().unwrap_or(0),
             seconds,
             median_iteration_seconds: quantile(column(&r, "seconds"), 0.5),
+            median_round_seconds: r["round_times"]["all"]["median_seconds"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
             critical_path_seconds: column(&r, "slowest_local_seconds").iter().sum(),
             coordinator_peak_rss_kb: peak(&r, true),
             node_peak_rss_kb: peak(&r, false),
@@ -276,7 +288,7 @@ fn markdown(b: &Bench) -> String {
     let r = &b.round_cost;
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
     let mut s = format!(
-        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2}; default method on dual-arm as processes: {} iterations, {} of coordination, relative J gap {:.1e}.\n\n",
+        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2}; default method on dual-arm as processes: {} iterations, {} rounds (median {}), {} of coordination, relative J gap {:.1e}.\n\n",
         b.machine,
         ms(r.iceoryx2_median),
         ms(r.iceoryx2_p90),
@@ -287,19 +299,22 @@ fn markdown(b: &Bench) -> String {
         r.overhead_ratio,
         r.floor_ratio,
         r.default_iterations,
+        r.default_rounds,
+        ms(r.default_median_round_seconds),
         ms(r.default_seconds),
         r.default_relative_gap
     );
-    s.push_str("| scenario | converged | iterations | rounds | coordination (s) | median iteration (s) | critical path (s) | coordinator peak | node peak | centralised (s) | centralised J | hierarchical J | relative gap | time ratio |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| scenario | converged | iterations | rounds | coordination (s) | median iteration (s) | median round (ms) | critical path (s) | coordinator peak | node peak | centralised (s) | centralised J | hierarchical J | relative gap | time ratio |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for x in &b.scaling {
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {:.3} | {:.4} | {:.3} | {} | {} | {:.3} | {:.6} | {:.6} | {:.1e} | {:.2} |\n",
+            "| {} | {} | {} | {} | {:.3} | {:.4} | {:.2} | {:.3} | {} | {} | {:.3} | {:.6} | {:.6} | {:.1e} | {:.2} |\n",
             x.scenario,
             x.converged,
             x.iterations,
             x.rounds,
             x.seconds,
             x.median_iteration_seconds,
+            x.median_round_seconds * 1e3,
             x.critical_path_seconds,
             kb(x.coordinator_peak_rss_kb),
             kb(x.node_peak_rss_kb),
