@@ -504,7 +504,8 @@ impl Anderson {
         }
     }
 
-    fn next(&mut self, w: &[f64], f: &[f64], scale: &[f64]) -> Vec<f64> {
+    /// Adds the iterate `w` and its step `f` to the history without forming a step.
+    fn remember(&mut self, w: &[f64], f: &[f64]) {
         if let Some((lw, lf)) = self.last.take() {
             self.dw
                 .push_back(w.iter().zip(&lw).map(|(a, b)| a - b).collect());
@@ -516,6 +517,11 @@ impl Anderson {
             }
         }
         self.last = Some((w.to_vec(), f.to_vec()));
+    }
+
+    /// Adds `(w, f)` to the history and returns the Anderson step from `w`.
+    fn next(&mut self, w: &[f64], f: &[f64], scale: &[f64]) -> Vec<f64> {
+        self.remember(w, f);
         let mut out: Vec<f64> = w.iter().zip(f).map(|(a, b)| a + b).collect();
         let m = self.df.len();
         if m == 0 {
@@ -528,7 +534,8 @@ impl Anderson {
         let rhs = DVector::from_iterator(n, f.iter().zip(scale).map(|(v, s)| v * s));
         let qr = dfm.qr();
         let r = qr.r();
-        let qtb = qr.q().transpose() * rhs;
+        let mut qtb = rhs;
+        qr.q_tr_mul(&mut qtb);
         // Drop columns that make R near singular.
         let rmax = (0..m).fold(0.0f64, |a, i| a.max(r[(i, i)].abs()));
         let mut gamma = DVector::zeros(m);
@@ -839,16 +846,18 @@ fn run_untimed(
                 let stepped = match method {
                     Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
                         let residual = scaled_norm(&e, &scale);
-                        let mut candidate = anderson.next(
-                            &w,
-                            &e.iter().map(|v| v / na as f64).collect::<Vec<_>>(),
-                            &scale,
-                        );
                         // Newton's last step cut the error by less than a fifth: the
                         // Anderson step (whose history holds every iterate, Newton's
                         // included) competes with this iteration's Newton step.
                         let compete = matches!(method, Method::NewtonKrylov { .. })
                             && last_residual.is_some_and(|last| residual > ANDERSON_SWITCH * last);
+                        let damped: Vec<f64> = e.iter().map(|v| v / na as f64).collect();
+                        let mut candidate = if compete {
+                            anderson.next(&w, &damped, &scale)
+                        } else {
+                            anderson.remember(&w, &damped);
+                            Vec::new()
+                        };
                         last_residual = Some(residual);
                         let rho = residual / *first_residual.get_or_insert(residual.max(1e-300));
                         // Eisenstat–Walker-like: the relative error itself (measured: the
