@@ -1606,6 +1606,29 @@ fn check_responses(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_stats_count_and_quantiles() {
+        let times: Vec<RoundTime> = (1..=10)
+            .map(|i| RoundTime {
+                kind: if i % 2 == 0 {
+                    RequestKind::Tangent
+                } else {
+                    RequestKind::Solve
+                },
+                seconds: i as f64,
+            })
+            .collect();
+        let all = RoundStats::of(&times, None).unwrap();
+        assert_eq!(all.count, 10);
+        assert_eq!(all.total_seconds, 55.0);
+        // Nearest rank on 0-based positions: 0.5 * 9 = 4.5 -> 5 (value 6), 0.9 * 9 -> 8.
+        assert_eq!((all.median_seconds, all.p90_seconds), (6.0, 9.0));
+        let tangent = RoundStats::of(&times, Some(RequestKind::Tangent)).unwrap();
+        assert_eq!(tangent.count, 5);
+        assert_eq!(tangent.median_seconds, 6.0);
+        assert!(RoundStats::of(&times, Some(RequestKind::Adjoint)).is_none());
+    }
     use crate::transport::InProcess;
     use subsystem_node::local::default_options;
     use subsystem_node::scenario::builtin;

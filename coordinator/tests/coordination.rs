@@ -75,6 +75,18 @@ fn in_few_iterations(name: &str, r: &coordinator::coordination::CoordinationResu
         "{name}: NSSE 1e-6 at {first:?}"
     );
     assert!(r.iterations <= 10, "{name}: {} iterations", r.iterations);
+    // Every round was timed, start exchanges, solve and tangent rounds each as such.
+    use coordinator::transport::RequestKind;
+    assert_eq!(r.round_times.len(), r.rounds, "{name}: timed rounds");
+    let count = |k: RequestKind| r.round_times.iter().filter(|t| t.kind == k).count();
+    assert_eq!(count(RequestKind::Simulate), r.start_rounds, "{name}");
+    let inner: usize = r.history.iter().map(|h| h.inner_rounds).sum();
+    assert_eq!(inner + r.start_rounds, r.rounds, "{name}: rounds");
+    assert!(count(RequestKind::Tangent) > 0 && count(RequestKind::Solve) >= r.iterations);
+    assert!(r
+        .round_times
+        .iter()
+        .all(|t| t.seconds > 0.0 && t.seconds.is_finite()));
 }
 
 #[test]
