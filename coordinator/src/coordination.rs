@@ -849,7 +849,13 @@ fn run_untimed(
                         // Newton's last step cut the error by less than a fifth: the
                         // Anderson step (whose history holds every iterate, Newton's
                         // included) competes with this iteration's Newton step.
+                        // The error test already met: what is left is the step test, and
+                        // the error sits at its rounding floor, where no step can lower it.
+                        let floor = (nsse_z <= options.tolerance
+                            && nsse_beta.unwrap_or(0.0) <= options.tolerance)
+                            .then_some(options.tolerance);
                         let compete = matches!(method, Method::NewtonKrylov { .. })
+                            && floor.is_none()
                             && last_residual.is_some_and(|last| residual > ANDERSON_SWITCH * last);
                         let damped: Vec<f64> = e.iter().map(|v| v / na as f64).collect();
                         let mut candidate = if compete {
@@ -875,6 +881,7 @@ fn run_untimed(
                             &scale,
                             krylov,
                             forcing,
+                            floor,
                             &mut radius,
                             &mut rounds,
                         );
@@ -1369,6 +1376,7 @@ fn newton_krylov_step(
     scale: &[f64],
     krylov: usize,
     forcing: f64,
+    floor: Option<f64>,
     radius: &mut f64,
     rounds: &mut usize,
 ) -> Result<NewtonKrylovStep> {
@@ -1396,6 +1404,31 @@ fn newton_krylov_step(
         d.iter_mut().for_each(|v| *v *= cap / d_norm);
     }
     let e_norm = scaled_norm(e, scale);
+    if let Some(tolerance) = floor {
+        // At the error's rounding floor the Newton step is taken as it is: a step within
+        // the tolerance ends the run (the loop's test) without another round, a larger
+        // one is evaluated once, whatever that round's error (a line search there would
+        // only halve the step against rounding noise).
+        let trial: Vec<f64> = w.iter().zip(&d).map(|(a, b)| a + b).collect();
+        if (sq(&d).sqrt() / sq(w).sqrt().max(1.0)) <= tolerance {
+            return Ok(NewtonKrylovStep {
+                w: trial,
+                responses: None,
+                error: None,
+                rounds: *rounds - start_rounds,
+            });
+        }
+        let (responses, n_trial) =
+            trial_error(problem, layout, builder, transport, &trial, scale, rounds)?;
+        if n_trial.is_finite() {
+            return Ok(NewtonKrylovStep {
+                w: trial,
+                responses: Some(responses),
+                error: Some(n_trial),
+                rounds: *rounds - start_rounds,
+            });
+        }
+    }
     let mut t = 1.0;
     for _ in 0..8 {
         let trial: Vec<f64> = w.iter().zip(&d).map(|(a, b)| a + t * b).collect();
