@@ -11,8 +11,10 @@ use crate::model::Problem;
 use crate::scalar::{Dual, Real};
 use crate::sweep::{Cluster, CostParts, Inputs, Sweep};
 
-/// Directions per dual sweep when forming a Hessian.
-pub const HESSIAN_LANES: usize = 8;
+/// Directions per dual sweep when forming a Hessian: every built-in scenario's decisions come in
+/// multiples of 20 (`2N` per arm, `N = 10`), so 10 lanes waste none (8 left 4 of 24 idle
+/// on an arm's local problem) and need fewer sweeps (4 instead of 5 for dual-arm's 40).
+pub const HESSIAN_LANES: usize = 10;
 type HDual = Dual<HESSIAN_LANES>;
 
 /// Exogenous inputs of a cluster problem (SPEC §6), owned. Empty vectors mean zero.
