@@ -42,6 +42,16 @@ struct RoundCost {
     overhead_ratio: f64,
     /// `(iceoryx2 round - local compute) / floor round`.
     floor_ratio: f64,
+    /// The same three figures for the exchange alone (the round trip, without the
+    /// coordinator's update between rounds): medians of the runs' median solve-round
+    /// times (`round_times` of `result.json`), iceoryx2, in-process and floor (s).
+    iceoryx2_exchange_median: f64,
+    in_process_exchange_median: f64,
+    floor_exchange_median: f64,
+    /// `(iceoryx2 exchange - in-process exchange) / iceoryx2 exchange`.
+    exchange_overhead_ratio: f64,
+    /// `(iceoryx2 exchange - local compute) / floor exchange`.
+    exchange_floor_ratio: f64,
     /// The default method on `dual-arm` as processes: coordination wall time to the full
     /// stopping test (s), iterations, relative gap.
     default_seconds: f64,
@@ -213,6 +223,11 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
     );
     let compute = quantile(pooled(&ipc, "slowest_local_seconds"), 0.5);
     let fm = quantile(column(&floor, "seconds"), 0.5);
+    let exchange = |r: &Value| r["round_times"]["solve"]["median_seconds"].as_f64();
+    let exchanges =
+        |runs: &[Value]| quantile(runs.iter().filter_map(exchange).collect::<Vec<_>>(), 0.5);
+    let (ie, pe) = (exchanges(&ipc), exchanges(&inproc));
+    let fe = exchange(&floor).unwrap_or(f64::NAN);
     let round_cost = RoundCost {
         iceoryx2_median: im,
         iceoryx2_p90: ip,
@@ -222,6 +237,11 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         floor_median: fm,
         overhead_ratio: (im - pm) / im,
         floor_ratio: (im - compute) / fm,
+        iceoryx2_exchange_median: ie,
+        in_process_exchange_median: pe,
+        floor_exchange_median: fe,
+        exchange_overhead_ratio: (ie - pe) / ie,
+        exchange_floor_ratio: (ie - compute) / fe,
         // The coordination's wall time, the start exchanges included.
         default_seconds: default["coordination_seconds"].as_f64().unwrap_or(f64::NAN),
         default_iterations: default["iterations"].as_u64().unwrap_or(0),
@@ -288,7 +308,7 @@ fn markdown(b: &Bench) -> String {
     let r = &b.round_cost;
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
     let mut s = format!(
-        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2}; default method on dual-arm as processes: {} iterations, {} rounds (median {}), {} of coordination, relative J gap {:.1e}.\n\n",
+        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median solve round, median over the runs): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}.\n\nDefault method on dual-arm as processes: {} iterations, {} rounds (median {}), {} of coordination, relative J gap {:.1e}.\n\n",
         b.machine,
         ms(r.iceoryx2_median),
         ms(r.iceoryx2_p90),
@@ -298,6 +318,11 @@ fn markdown(b: &Bench) -> String {
         ms(r.floor_median),
         r.overhead_ratio,
         r.floor_ratio,
+        ms(r.iceoryx2_exchange_median),
+        ms(r.in_process_exchange_median),
+        ms(r.floor_exchange_median),
+        r.exchange_overhead_ratio,
+        r.exchange_floor_ratio,
         r.default_iterations,
         r.default_rounds,
         ms(r.default_median_round_seconds),
