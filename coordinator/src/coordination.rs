@@ -846,19 +846,19 @@ fn run_untimed(
                 let stepped = match method {
                     Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
                         let residual = scaled_norm(&e, &scale);
-                        // Newton's last step cut the error by less than a fifth: the
-                        // Anderson step (whose history holds every iterate, Newton's
-                        // included) competes with this iteration's Newton step.
                         // The error test already met: what is left is the step test, and
                         // the error sits at its rounding floor, where no step can lower it.
                         let floor = (nsse_z <= options.tolerance
                             && nsse_beta.unwrap_or(0.0) <= options.tolerance)
                             .then_some(options.tolerance);
+                        // Newton's last step cut the error by less than a fifth: the
+                        // Anderson step (whose history holds every iterate, Newton's
+                        // included) competes with this iteration's Newton step.
                         let compete = matches!(method, Method::NewtonKrylov { .. })
                             && floor.is_none()
                             && last_residual.is_some_and(|last| residual > ANDERSON_SWITCH * last);
                         let damped: Vec<f64> = e.iter().map(|v| v / na as f64).collect();
-                        let mut candidate = if compete {
+                        let candidate = if compete {
                             anderson.next(&w, &damped, &scale)
                         } else {
                             anderson.remember(&w, &damped);
@@ -886,52 +886,23 @@ fn run_untimed(
                             &mut rounds,
                         );
                         match newton {
-                            Ok(step) if compete => {
-                                let d: f64 = candidate
-                                    .iter()
-                                    .zip(&w)
-                                    .map(|(a, b)| (a - b).powi(2))
-                                    .sum::<f64>()
-                                    .sqrt();
-                                if d > cap {
-                                    for (n, o) in candidate.iter_mut().zip(&w) {
-                                        *n = o + (*n - o) * cap / d;
-                                    }
-                                }
-                                trial_error(
-                                    problem,
-                                    &layout,
-                                    &mut builder,
-                                    transport,
-                                    &candidate,
-                                    &scale,
-                                    &mut rounds,
-                                )
-                                .map(|(responses, n_anderson)| {
-                                    // A Newton step whose line search found no decrease
-                                    // (the damped fixed-point step, not evaluated) loses
-                                    // only to an Anderson step that lowers the error.
-                                    let n_newton = step.error.unwrap_or(residual / NEWTON_MARGIN);
-                                    tracing::debug!(
-                                        n_anderson,
-                                        n_newton,
-                                        "the Anderson step competes with Newton's"
-                                    );
-                                    if n_anderson * NEWTON_MARGIN < n_newton {
-                                        NewtonKrylovStep {
-                                            w: candidate,
-                                            responses: Some(responses),
-                                            error: Some(n_anderson),
-                                            rounds: rounds - before,
-                                        }
-                                    } else {
-                                        NewtonKrylovStep {
-                                            rounds: rounds - before,
-                                            ..step
-                                        }
-                                    }
-                                })
-                            }
+                            Ok(step) if compete => anderson_against_newton(
+                                problem,
+                                &layout,
+                                &mut builder,
+                                transport,
+                                &w,
+                                candidate,
+                                cap,
+                                step,
+                                residual,
+                                &scale,
+                                &mut rounds,
+                            )
+                            .map(|step| NewtonKrylovStep {
+                                rounds: rounds - before,
+                                ..step
+                            }),
                             other => other,
                         }
                     }
@@ -1467,6 +1438,57 @@ fn newton_krylov_step(
         responses: None,
         error: None,
         rounds: *rounds - start_rounds,
+    })
+}
+
+/// The Anderson step `candidate` (held to the trust radius `cap` around `w`) against
+/// Newton's `newton`: one solve round at the candidate, and Newton's step is kept only if
+/// its error is below [`NEWTON_MARGIN`] of Anderson's. A Newton step whose line search
+/// found no decrease (the damped fixed-point step, not evaluated) counts as the current
+/// error `residual` over the margin: it loses only to an Anderson step that lowers it.
+#[allow(clippy::too_many_arguments)]
+fn anderson_against_newton(
+    problem: &Problem,
+    layout: &Layout,
+    builder: &mut RequestBuilder,
+    transport: &mut dyn Transport,
+    w: &[f64],
+    mut candidate: Vec<f64>,
+    cap: f64,
+    newton: NewtonKrylovStep,
+    residual: f64,
+    scale: &[f64],
+    rounds: &mut usize,
+) -> Result<NewtonKrylovStep> {
+    let d = sq(&candidate
+        .iter()
+        .zip(w)
+        .map(|(a, b)| a - b)
+        .collect::<Vec<_>>())
+    .sqrt();
+    if d > cap {
+        for (n, o) in candidate.iter_mut().zip(w) {
+            *n = o + (*n - o) * cap / d;
+        }
+    }
+    let (responses, n_anderson) = trial_error(
+        problem, layout, builder, transport, &candidate, scale, rounds,
+    )?;
+    let n_newton = newton.error.unwrap_or(residual / NEWTON_MARGIN);
+    tracing::debug!(
+        n_anderson,
+        n_newton,
+        "the Anderson step competes with Newton's"
+    );
+    Ok(if n_anderson * NEWTON_MARGIN < n_newton {
+        NewtonKrylovStep {
+            w: candidate,
+            responses: Some(responses),
+            error: Some(n_anderson),
+            rounds: 0,
+        }
+    } else {
+        newton
     })
 }
 
