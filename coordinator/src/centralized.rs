@@ -61,8 +61,10 @@ pub struct CentralizedSolution {
 }
 
 /// Largest number of decisions for which the solution's Hessian eigenvalues are
-/// computed.
-pub const CONDITIONING_LIMIT: usize = 800;
+/// computed: `ring-64`'s 1280, so that its strict local minima are certified, not
+/// assumed (measured there: forming the Hessian 6.5 s, its eigenvalues 0.7 s, against
+/// about 5 s for the solve itself).
+pub const CONDITIONING_LIMIT: usize = 1280;
 
 /// Options of the centralised solve: trust-region Newton by default, with a cautious
 /// first radius (0.5 N m per decision, in the Euclidean norm) so that the solve follows

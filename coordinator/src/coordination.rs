@@ -228,6 +228,9 @@ pub struct IterationRecord {
     pub slowest_local_seconds: f64,
     /// Wall time of this iteration (s).
     pub seconds: f64,
+    /// Coordination wall time, the start exchanges included, from the run's start to
+    /// this iteration's solve round: when its `NSSE` figures were known (s).
+    pub elapsed_seconds: f64,
 }
 
 /// The outcome of a coordination run.
@@ -255,6 +258,9 @@ pub struct CoordinationResult {
     pub trajectory: Trajectory,
     /// Wall time (s).
     pub seconds: f64,
+    /// Wall time to the first solve round whose `NSSE_z` and `NSSE_beta` met the
+    /// tolerance (the error test alone, before the step test; s), if one did.
+    pub error_met_seconds: Option<f64>,
     /// Every round trip in order: what it asked and how long it took.
     pub round_times: Vec<RoundTime>,
 }
@@ -698,6 +704,7 @@ fn run_untimed(
                         cost,
                         trajectory,
                         seconds: t0.elapsed().as_secs_f64(),
+                        error_met_seconds: None,
                         round_times: Vec::new(),
                     });
                 }
@@ -834,6 +841,7 @@ fn run_untimed(
             }
             eb / bb.max(nb as f64 * 1e-12)
         });
+        let elapsed_seconds = t0.elapsed().as_secs_f64();
         // Update.
         let g: Vec<f64> = e.iter().map(|v| omega * v).collect();
         let w_new = match method {
@@ -970,6 +978,7 @@ fn run_untimed(
             local_iterations: responses.iter().map(|r| r.report.iterations).collect(),
             slowest_local_seconds: responses.iter().fold(0.0, |m, r| m.max(r.report.seconds)),
             seconds: ti.elapsed().as_secs_f64(),
+            elapsed_seconds,
         };
         tracing::info!(
             iteration,
@@ -1040,11 +1049,17 @@ fn run_untimed(
         iterations: history.len(),
         rounds,
         start_rounds,
-        history,
         torques,
         cost,
         trajectory,
         seconds: t0.elapsed().as_secs_f64(),
+        error_met_seconds: history
+            .iter()
+            .find(|r| {
+                r.nsse_z <= options.tolerance && r.nsse_beta.unwrap_or(0.0) <= options.tolerance
+            })
+            .map(|r| r.elapsed_seconds),
+        history,
         round_times: Vec::new(),
     })
 }

@@ -164,6 +164,9 @@ pub struct RunResult {
     /// Wall time of the coordination alone, start exchanges included (s; 0 for the
     /// centralised solve alone).
     pub coordination_seconds: f64,
+    /// Of that, the time to the first solve round whose `NSSE_z` and `NSSE_beta` met
+    /// the tolerance, before the step test (s; `null` if none did).
+    pub error_met_seconds: Option<f64>,
 }
 
 fn per_arm(problem: &Problem, tau: &[f64]) -> Vec<Vec<[f64; 2]>> {
@@ -207,6 +210,7 @@ impl RunResult {
             centralized: None,
             wall_seconds: 0.0,
             coordination_seconds: 0.0,
+            error_met_seconds: None,
         }
     }
 
@@ -259,6 +263,7 @@ impl RunResult {
             .collect();
         r.wall_seconds = c.seconds;
         r.coordination_seconds = c.seconds;
+        r.error_met_seconds = c.error_met_seconds;
         r
     }
 

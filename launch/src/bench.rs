@@ -55,6 +55,9 @@ struct RoundCost {
     /// The default method on `dual-arm` as processes: coordination wall time to the full
     /// stopping test (s), iterations, relative gap.
     default_seconds: f64,
+    /// Its wall time to the first solve round with `NSSE_z` and `NSSE_beta` at most the
+    /// tolerance (the error test alone, before the step test; s).
+    default_seconds_to_error: f64,
     default_iterations: u64,
     /// Its round trips and their median time (s).
     default_rounds: u64,
@@ -244,6 +247,7 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         exchange_floor_ratio: (ie - compute) / fe,
         // The coordination's wall time, the start exchanges included.
         default_seconds: default["coordination_seconds"].as_f64().unwrap_or(f64::NAN),
+        default_seconds_to_error: default["error_met_seconds"].as_f64().unwrap_or(f64::NAN),
         default_iterations: default["iterations"].as_u64().unwrap_or(0),
         default_rounds: default["rounds"].as_u64().unwrap_or(0),
         default_median_round_seconds: default["round_times"]["all"]["median_seconds"]
@@ -308,7 +312,7 @@ fn markdown(b: &Bench) -> String {
     let r = &b.round_cost;
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
     let mut s = format!(
-        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median solve round, median over the runs): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}.\n\nDefault method on dual-arm as processes: {} iterations, {} rounds (median {}), {} of coordination, relative J gap {:.1e}.\n\n",
+        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median solve round, median over the runs): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}.\n\nDefault method on dual-arm as processes: {} iterations, {} rounds (median {}), {} of coordination ({} to NSSE <= 1e-12, the error test alone), relative J gap {:.1e}.\n\n",
         b.machine,
         ms(r.iceoryx2_median),
         ms(r.iceoryx2_p90),
@@ -327,6 +331,7 @@ fn markdown(b: &Bench) -> String {
         r.default_rounds,
         ms(r.default_median_round_seconds),
         ms(r.default_seconds),
+        ms(r.default_seconds_to_error),
         r.default_relative_gap
     );
     s.push_str("| scenario | converged | iterations | rounds | coordination (s) | median iteration (s) | median round (ms) | critical path (s) | coordinator peak | node peak | centralised (s) | centralised J | hierarchical J | relative gap | time ratio |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");

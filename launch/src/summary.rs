@@ -58,6 +58,13 @@ pub fn print(r: &RunResult, files: &[PathBuf]) {
             .collect();
         println!("processes       {}", names.join(", "));
     }
+    println!(
+        "coordination    {:.3} s{}",
+        r.coordination_seconds,
+        r.error_met_seconds
+            .map(|t| format!(" (NSSE within the tolerance after {t:.3} s)"))
+            .unwrap_or_default()
+    );
     println!("wall time       {:.3} s", r.wall_seconds);
     print_files(files);
 }

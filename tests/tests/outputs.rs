@@ -191,10 +191,22 @@ fn check_outputs(dir: &Path) -> Value {
     let (z, cost) = (column(&header, "nsse_z"), column(&header, "cost"));
     // serde_json's default float parser may be one ulp off the shortest text.
     let same = |a: f64, b: f64| (a - b).abs() <= 4.0 * f64::EPSILON * a.abs().max(b.abs());
+    let elapsed = column(&header, "elapsed_seconds");
+    let mut last = 0.0;
     for (row, h) in rows.iter().zip(history) {
         assert!(same(num(&row[z]), h["nsse_z"].as_f64().expect("nsse_z")));
         assert!(same(num(&row[cost]), h["cost"].as_f64().expect("cost")));
+        // The time since the start grows from row to row and stays within the run's.
+        let t = num(&row[elapsed]);
+        assert!(same(t, h["elapsed_seconds"].as_f64().expect("elapsed")));
+        assert!(t >= last, "elapsed_seconds {t} after {last}");
+        last = t;
     }
+    assert!(
+        last <= r["coordination_seconds"]
+            .as_f64()
+            .expect("coordination_seconds")
+    );
     r
 }
 
