@@ -398,6 +398,9 @@ struct RequestBuilder {
     arm_second: Vec<Vec<f64>>,
     object_first: Vec<f64>,
     object_second: Vec<f64>,
+    /// The `w` of the last solve round: tangent and adjoint rounds linearise every
+    /// subsystem at its last solution, so they are only valid there.
+    solved_at: Vec<f64>,
 }
 
 impl RequestBuilder {
@@ -407,6 +410,18 @@ impl RequestBuilder {
             arm_second: vec![vec![0.0; layout.seq]; layout.arms],
             object_first: vec![0.0; layout.seq],
             object_second: vec![0.0; layout.seq],
+            solved_at: Vec::new(),
+        }
+    }
+
+    /// An error unless the subsystems last solved at `w`.
+    fn check_solved_at(&self, w: &[f64]) -> Result<()> {
+        if self.solved_at == w {
+            Ok(())
+        } else {
+            Err(Error::Invariant(
+                "derivative rounds asked at a point the subsystems did not last solve at".into(),
+            ))
         }
     }
 
@@ -1170,9 +1185,14 @@ fn solve_round(
     w: &[f64],
     rounds: &mut usize,
 ) -> Result<Vec<Response>> {
+    builder.solved_at.clear();
     builder.build(problem, layout, w);
-    let requests = builder.requests(layout.arms, RequestKind::Solve);
-    exchange(transport, layout, &requests, rounds)
+    let responses = {
+        let requests = builder.requests(layout.arms, RequestKind::Solve);
+        exchange(transport, layout, &requests, rounds)?
+    };
+    builder.solved_at.extend_from_slice(w);
+    Ok(responses)
 }
 
 /// A solve round at the trial predictions `w` and the scaled norm `|S e(w)|` of the
@@ -1348,6 +1368,12 @@ const MAX_RADIUS: f64 = 1.0;
 /// and ring-2..64: 4 saves 1-3 outer iterations against 2 and stays in the guess's
 /// basin; 6 and a later Anderson switch send ring-2 to another KKT point, J +28%).
 const GROWTH: f64 = 4.0;
+/// Growth of the radius after a full, capped step that cut the error by less than a
+/// tenth but by at least half what the linear model promised (measured: outer
+/// iterations ring-10 13 -> 9, ring-3 15 -> 14, ring-40 15 -> 9, no other scenario's
+/// changed; growing by [`GROWTH`] here sent `dual-arm-paper` wandering, stalled at
+/// NSSE 0.5 instead of at a consistent point).
+const MODEL_GROWTH: f64 = 2.0;
 
 /// One globalised Newton–Krylov update: GMRES on the scaled system
 /// `S (dF/dw - I) S^-1 d~ = -S e` to relative accuracy `forcing`, then backtracking on
@@ -1367,6 +1393,7 @@ fn newton_krylov_step(
     radius: &mut f64,
     rounds: &mut usize,
 ) -> Result<NewtonKrylovStep> {
+    builder.check_solved_at(w)?;
     let max_step = *radius;
     let start_rounds = *rounds;
     let b: Vec<f64> = e.iter().zip(scale).map(|(v, s)| -v * s).collect();
@@ -1436,15 +1463,12 @@ fn newton_krylov_step(
         if n_trial.is_finite() && (n_trial <= (1.0 - 1e-4 * t) * e_norm || e_norm <= 1e-300) {
             // The trust radius on the relative step grows after full, capped steps that
             // paid off (cut the error by a tenth, or by half what the linear model
-            // promised: a step held to a tenth of Newton's can only promise a tenth;
-            // measured, the second test takes ring-10 from 13 to 8 outer iterations
-            // and ring-3 from 18 to 15, and changes no other scenario's iterations)
+            // promised: a step held to a tenth of Newton's can promise only a tenth)
             // and halves after backtracking.
-            if t == 1.0
-                && capped
-                && (n_trial <= 0.9 * e_norm || e_norm - n_trial >= 0.5 * promised)
-            {
+            if t == 1.0 && capped && n_trial <= 0.9 * e_norm {
                 *radius = (*radius * GROWTH).min(MAX_RADIUS);
+            } else if t == 1.0 && capped && e_norm - n_trial >= 0.5 * promised {
+                *radius = (*radius * MODEL_GROWTH).min(MAX_RADIUS);
             } else if t < 1.0 {
                 *radius = (*radius * 0.5).max(MIN_RADIUS);
             }
@@ -1513,6 +1537,20 @@ fn anderson_against_newton(
             responses: Some(responses),
             error: Some(n_anderson),
             rounds: 0,
+        }
+    } else if newton.responses.is_some() {
+        // The subsystems last solved at the candidate, and tangents linearise at a
+        // subsystem's last solution: solve at Newton's point again, or the next
+        // iteration's Krylov solve differentiates the map at the losing candidate (on
+        // ring-3 that gave directions along which the error grew from the first
+        // halving to the eighth).
+        let (responses, error) = trial_error(
+            problem, layout, builder, transport, &newton.w, scale, rounds,
+        )?;
+        NewtonKrylovStep {
+            responses: Some(responses),
+            error: Some(error),
+            ..newton
         }
     } else {
         newton
@@ -1599,6 +1637,7 @@ fn gradient_step(
     scale: &[f64],
     rounds: &mut usize,
 ) -> Result<Option<NewtonKrylovStep>> {
+    builder.check_solved_at(w)?;
     let start_rounds = *rounds;
     let s2e: Vec<f64> = e.iter().zip(scale).map(|(v, s)| v * s * s).collect();
     let ft = vector_jacobian(problem, layout, transport, &s2e, rounds)?;

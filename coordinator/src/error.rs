@@ -33,6 +33,10 @@ pub enum Error {
         /// Which part of the response.
         what: String,
     },
+    /// The coordination loop broke one of its own invariants (a bug, reported instead
+    /// of a wrong answer).
+    #[error("coordination invariant broken: {0}")]
+    Invariant(String),
     /// A coordination setting is invalid.
     #[error("coordination setting `{field}`: {reason}")]
     Setting {
