@@ -231,6 +231,9 @@ pub struct IterationRecord {
     /// Coordination wall time, the start exchanges included, from the run's start to
     /// this iteration's solve round: when its `NSSE` figures were known (s).
     pub elapsed_seconds: f64,
+    /// The round trips of this iteration alone, summed: its `inner_rounds` exchanges
+    /// without the coordinator's work between them (s).
+    pub round_seconds: f64,
 }
 
 /// The outcome of a coordination run.
@@ -666,6 +669,16 @@ fn run(
         rounds: Vec::new(),
     };
     let mut result = run_untimed(problem, &mut timed, options, start)?;
+    // Each iteration's rounds follow the start's, `inner_rounds` of them.
+    let mut next = result.start_rounds;
+    for record in &mut result.history {
+        let end = (next + record.inner_rounds).min(timed.rounds.len());
+        record.round_seconds = timed.rounds[next.min(end)..end]
+            .iter()
+            .map(|r| r.seconds)
+            .sum();
+        next = end;
+    }
     result.round_times = timed.rounds;
     Ok(result)
 }
@@ -1011,6 +1024,8 @@ fn run_untimed(
             slowest_local_seconds: responses.iter().fold(0.0, |m, r| m.max(r.report.seconds)),
             seconds: ti.elapsed().as_secs_f64(),
             elapsed_seconds,
+            // Filled in by `run` from the timed round trips.
+            round_seconds: 0.0,
         };
         tracing::info!(
             iteration,

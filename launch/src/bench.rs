@@ -40,24 +40,31 @@ struct RoundCost {
     floor_median: f64,
     /// `(iceoryx2 round - in-process round) / iceoryx2 round`.
     overhead_ratio: f64,
-    /// `(iceoryx2 round - local compute) / floor round`.
+    /// `(iceoryx2 round - local compute) / floor round`: the median over the iceoryx2
+    /// iterations of each one's time less its slowest local solve, over the floor's
+    /// median.
     floor_ratio: f64,
     /// The same three figures for the exchange alone (the round trip, without the
-    /// coordinator's update between rounds): medians of the runs' median solve-round
-    /// times (`round_times` of `result.json`), iceoryx2, in-process and floor (s).
+    /// coordinator's update between rounds): medians of the iterations' `round_seconds`
+    /// (one round each), iceoryx2, in-process and floor (s).
     iceoryx2_exchange_median: f64,
     in_process_exchange_median: f64,
     floor_exchange_median: f64,
     /// `(iceoryx2 exchange - in-process exchange) / iceoryx2 exchange`.
     exchange_overhead_ratio: f64,
-    /// `(iceoryx2 exchange - local compute) / floor exchange`.
+    /// `(iceoryx2 exchange - local compute) / floor exchange`, paired per iteration as
+    /// `floor_ratio`.
     exchange_floor_ratio: f64,
-    /// The default method on `dual-arm` as processes: coordination wall time to the full
-    /// stopping test (s), iterations, relative gap.
+    /// The default method on `dual-arm` as processes, [`DEFAULT_RUNS`] runs: median,
+    /// fastest and slowest coordination wall time to the full stopping test (s); the
+    /// other figures are the median run's.
     default_seconds: f64,
-    /// Its wall time to the first solve round with `NSSE_z` and `NSSE_beta` at most the
-    /// tolerance (the error test alone, before the step test; s).
+    default_seconds_min: f64,
+    default_seconds_max: f64,
+    /// Median and fastest wall time to the first solve round with `NSSE_z` and
+    /// `NSSE_beta` at most the tolerance (the error test alone, before the step test; s).
     default_seconds_to_error: f64,
+    default_seconds_to_error_min: f64,
     default_iterations: u64,
     /// Its round trips and their median time (s).
     default_rounds: u64,
@@ -214,8 +221,27 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             "--coupled-start",
         ],
     )?;
-    say("dual-arm with the default method as processes");
-    let default = launch_run(out, "dual-arm-default", &["dual-arm"])?;
+    // The default run five times: a single run of ~0.1 s catches the machine's stalls
+    // (80-250 ms pauses were seen in about one run in four, in-process as well).
+    let mut defaults = Vec::new();
+    for k in 1..=DEFAULT_RUNS {
+        say(&format!(
+            "dual-arm with the default method as processes, run {k} of {DEFAULT_RUNS}"
+        ));
+        defaults.push(launch_run(
+            out,
+            &format!("dual-arm-default-{k}"),
+            &["dual-arm"],
+        )?);
+    }
+    let seconds_of = |r: &Value| r["coordination_seconds"].as_f64().unwrap_or(f64::NAN);
+    let error_seconds_of = |r: &Value| r["error_met_seconds"].as_f64().unwrap_or(f64::NAN);
+    let all_seconds: Vec<f64> = defaults.iter().map(seconds_of).collect();
+    let all_error_seconds: Vec<f64> = defaults.iter().map(error_seconds_of).collect();
+    // The figures of the run whose coordination time is the median.
+    let mut order: Vec<usize> = (0..defaults.len()).collect();
+    order.sort_by(|a, b| all_seconds[*a].total_cmp(&all_seconds[*b]));
+    let default = &defaults[order[order.len() / 2]];
     let (im, ip) = (
         quantile(pooled(&ipc, "seconds"), 0.5),
         quantile(pooled(&ipc, "seconds"), 0.9),
@@ -226,11 +252,26 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
     );
     let compute = quantile(pooled(&ipc, "slowest_local_seconds"), 0.5);
     let fm = quantile(column(&floor, "seconds"), 0.5);
-    let exchange = |r: &Value| r["round_times"]["solve"]["median_seconds"].as_f64();
-    let exchanges =
-        |runs: &[Value]| quantile(runs.iter().filter_map(exchange).collect::<Vec<_>>(), 0.5);
-    let (ie, pe) = (exchanges(&ipc), exchanges(&inproc));
-    let fe = exchange(&floor).unwrap_or(f64::NAN);
+    // An anderson iteration is one round trip: `round_seconds` is the exchange alone.
+    let (ie, pe) = (
+        quantile(pooled(&ipc, "round_seconds"), 0.5),
+        quantile(pooled(&inproc, "round_seconds"), 0.5),
+    );
+    let fe = quantile(column(&floor, "round_seconds"), 0.5);
+    // The non-compute part of each iceoryx2 iteration and exchange, paired with that
+    // iteration's slowest local solve (medians of the differences: the difference of two
+    // medians of different samples can even come out negative).
+    let paired = |key: &str| -> f64 {
+        let v: Vec<f64> = ipc
+            .iter()
+            .flat_map(|r| {
+                let (t, c) = (column(r, key), column(r, "slowest_local_seconds"));
+                t.into_iter().zip(c).map(|(a, b)| a - b).collect::<Vec<_>>()
+            })
+            .collect();
+        quantile(v, 0.5)
+    };
+    let (non_compute, exchange_non_compute) = (paired("seconds"), paired("round_seconds"));
     let round_cost = RoundCost {
         iceoryx2_median: im,
         iceoryx2_p90: ip,
@@ -239,15 +280,18 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         local_compute_median: compute,
         floor_median: fm,
         overhead_ratio: (im - pm) / im,
-        floor_ratio: (im - compute) / fm,
+        floor_ratio: non_compute / fm,
         iceoryx2_exchange_median: ie,
         in_process_exchange_median: pe,
         floor_exchange_median: fe,
         exchange_overhead_ratio: (ie - pe) / ie,
-        exchange_floor_ratio: (ie - compute) / fe,
+        exchange_floor_ratio: exchange_non_compute / fe,
         // The coordination's wall time, the start exchanges included.
-        default_seconds: default["coordination_seconds"].as_f64().unwrap_or(f64::NAN),
-        default_seconds_to_error: default["error_met_seconds"].as_f64().unwrap_or(f64::NAN),
+        default_seconds: quantile(all_seconds.clone(), 0.5),
+        default_seconds_min: quantile(all_seconds.clone(), 0.0),
+        default_seconds_max: quantile(all_seconds, 1.0),
+        default_seconds_to_error: quantile(all_error_seconds.clone(), 0.5),
+        default_seconds_to_error_min: quantile(all_error_seconds, 0.0),
         default_iterations: default["iterations"].as_u64().unwrap_or(0),
         default_rounds: default["rounds"].as_u64().unwrap_or(0),
         default_median_round_seconds: default["round_times"]["all"]["median_seconds"]
@@ -303,6 +347,9 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Runs of the default method on `dual-arm` as processes.
+const DEFAULT_RUNS: usize = 5;
+
 fn kb(v: Option<u64>) -> String {
     v.map(|k| format!("{:.1} MB", k as f64 / 1024.0))
         .unwrap_or_else(|| "-".into())
@@ -312,7 +359,7 @@ fn markdown(b: &Bench) -> String {
     let r = &b.round_cost;
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
     let mut s = format!(
-        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median solve round, median over the runs): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}.\n\nDefault method on dual-arm as processes: {} iterations, {} rounds (median {}), {} of coordination ({} to NSSE <= 1e-12, the error test alone), relative J gap {:.1e}.\n\n",
+        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median round trip of an iteration): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}.\n\nDefault method on dual-arm as processes, {} runs: {} of coordination at the median ({} .. {}), {} to NSSE <= 1e-12, the error test alone (fastest {}); the median run: {} iterations, {} rounds (median {}), relative J gap {:.1e}.\n\n",
         b.machine,
         ms(r.iceoryx2_median),
         ms(r.iceoryx2_p90),
@@ -327,11 +374,15 @@ fn markdown(b: &Bench) -> String {
         ms(r.floor_exchange_median),
         r.exchange_overhead_ratio,
         r.exchange_floor_ratio,
+        DEFAULT_RUNS,
+        ms(r.default_seconds),
+        ms(r.default_seconds_min),
+        ms(r.default_seconds_max),
+        ms(r.default_seconds_to_error),
+        ms(r.default_seconds_to_error_min),
         r.default_iterations,
         r.default_rounds,
         ms(r.default_median_round_seconds),
-        ms(r.default_seconds),
-        ms(r.default_seconds_to_error),
         r.default_relative_gap
     );
     s.push_str("| scenario | converged | iterations | rounds | coordination (s) | median iteration (s) | median round (ms) | critical path (s) | coordinator peak | node peak | centralised (s) | centralised J | hierarchical J | relative gap | time ratio |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");

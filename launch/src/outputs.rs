@@ -174,7 +174,7 @@ fn trajectory_csv(problem: &Problem, t: &Trajectory, ff: &[Vec<[f64; 2]>]) -> St
 
 /// The header of `history.csv`.
 pub const HISTORY_HEADER: &str =
-    "iteration,nsse_z,nsse_beta,step,cost,inner_rounds,slowest_local_seconds,seconds,elapsed_seconds";
+    "iteration,nsse_z,nsse_beta,step,cost,inner_rounds,slowest_local_seconds,seconds,elapsed_seconds,round_seconds";
 
 fn history_csv(history: &[IterationRecord]) -> String {
     let mut out = String::from(HISTORY_HEADER);
@@ -196,6 +196,8 @@ fn history_csv(history: &[IterationRecord]) -> String {
         num(&mut out, r.seconds);
         out.push(',');
         num(&mut out, r.elapsed_seconds);
+        out.push(',');
+        num(&mut out, r.round_seconds);
         out.push('\n');
     }
     out
