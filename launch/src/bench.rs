@@ -55,6 +55,15 @@ struct RoundCost {
     /// `(iceoryx2 exchange - local compute) / floor exchange`, paired per iteration as
     /// `floor_ratio`.
     exchange_floor_ratio: f64,
+    /// The round trip less its slowest local solve, paired per iteration: iceoryx2 and
+    /// in-process medians (s), and the in-process slowest local solve's median (s).
+    exchange_non_compute_median: f64,
+    in_process_exchange_non_compute_median: f64,
+    in_process_compute_median: f64,
+    /// What the transport itself adds: `(iceoryx2 - in-process)` non-compute exchange
+    /// over the iceoryx2 round (the rest of `overhead_ratio` is the local solves running
+    /// slower as processes than as threads).
+    transport_overhead_ratio: f64,
     /// The default method on `dual-arm` as processes, [`DEFAULT_RUNS`] runs: median,
     /// fastest and slowest coordination wall time to the full stopping test (s); the
     /// other figures are the median run's.
@@ -261,8 +270,8 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
     // The non-compute part of each iceoryx2 iteration and exchange, paired with that
     // iteration's slowest local solve (medians of the differences: the difference of two
     // medians of different samples can even come out negative).
-    let paired = |key: &str| -> f64 {
-        let v: Vec<f64> = ipc
+    let paired_in = |runs: &[Value], key: &str| -> f64 {
+        let v: Vec<f64> = runs
             .iter()
             .flat_map(|r| {
                 let (t, c) = (column(r, key), column(r, "slowest_local_seconds"));
@@ -271,7 +280,10 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             .collect();
         quantile(v, 0.5)
     };
-    let (non_compute, exchange_non_compute) = (paired("seconds"), paired("round_seconds"));
+    let (non_compute, exchange_non_compute) =
+        (paired_in(&ipc, "seconds"), paired_in(&ipc, "round_seconds"));
+    let in_process_exchange_non_compute = paired_in(&inproc, "round_seconds");
+    let in_process_compute = quantile(pooled(&inproc, "slowest_local_seconds"), 0.5);
     let round_cost = RoundCost {
         iceoryx2_median: im,
         iceoryx2_p90: ip,
@@ -286,6 +298,10 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         floor_exchange_median: fe,
         exchange_overhead_ratio: (ie - pe) / ie,
         exchange_floor_ratio: exchange_non_compute / fe,
+        exchange_non_compute_median: exchange_non_compute,
+        in_process_exchange_non_compute_median: in_process_exchange_non_compute,
+        in_process_compute_median: in_process_compute,
+        transport_overhead_ratio: (exchange_non_compute - in_process_exchange_non_compute) / im,
         // The coordination's wall time, the start exchanges included.
         default_seconds: quantile(all_seconds.clone(), 0.5),
         default_seconds_min: quantile(all_seconds.clone(), 0.0),
@@ -359,7 +375,7 @@ fn markdown(b: &Bench) -> String {
     let r = &b.round_cost;
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
     let mut s = format!(
-        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median round trip of an iteration): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}.\n\nDefault method on dual-arm as processes, {} runs: {} of coordination at the median ({} .. {}), {} to NSSE <= 1e-12, the error test alone (fastest {}); the median run: {} iterations, {} rounds (median {}), relative J gap {:.1e}.\n\n",
+        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median round trip of an iteration): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}. Paired per iteration, the exchange less its slowest local solve: iceoryx2 {}, in-process {}; the slowest local solve itself: iceoryx2 {}, in-process {}; transport_overhead_ratio = {:.3} (what iceoryx2 adds over threads, per round).\n\nDefault method on dual-arm as processes, {} runs: {} of coordination at the median ({} .. {}), {} to NSSE <= 1e-12, the error test alone (fastest {}); the median run: {} iterations, {} rounds (median {}), relative J gap {:.1e}.\n\n",
         b.machine,
         ms(r.iceoryx2_median),
         ms(r.iceoryx2_p90),
@@ -374,6 +390,11 @@ fn markdown(b: &Bench) -> String {
         ms(r.floor_exchange_median),
         r.exchange_overhead_ratio,
         r.exchange_floor_ratio,
+        ms(r.exchange_non_compute_median),
+        ms(r.in_process_exchange_non_compute_median),
+        ms(r.local_compute_median),
+        ms(r.in_process_compute_median),
+        r.transport_overhead_ratio,
         DEFAULT_RUNS,
         ms(r.default_seconds),
         ms(r.default_seconds_min),
