@@ -1797,6 +1797,82 @@ fn check_responses(
 mod tests {
     use super::*;
 
+    /// A deterministic pseudo-random vector in [-0.5, 0.5).
+    fn noise(n: usize, seed: u64) -> Vec<f64> {
+        let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..n)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+            })
+            .collect()
+    }
+
+    #[test]
+    fn dot_matches_the_plain_sum() {
+        for n in [0, 1, 7, 8, 9, 1023, 5000] {
+            let (a, b) = (noise(n, 1), noise(n, 2));
+            let plain: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            assert!(
+                (dot(&a, &b) - plain).abs() <= 1e-12 * (1.0 + plain.abs()),
+                "n = {n}"
+            );
+        }
+    }
+
+    #[test]
+    fn orthogonalise_leaves_w_orthogonal_and_returns_its_coefficients() {
+        // An orthonormal basis of 12 vectors, longer than a block, by Gram–Schmidt.
+        let n = 3 * ORTHOGONALISE_BLOCK + 17;
+        let mut basis: Vec<Vec<f64>> = Vec::new();
+        for k in 0..12 {
+            let mut v = noise(n, 10 + k);
+            let mut c = vec![0.0; basis.len()];
+            orthogonalise(&mut v, &basis, &mut c);
+            let norm = sq(&v).sqrt();
+            v.iter_mut().for_each(|x| *x /= norm);
+            basis.push(v);
+        }
+        for (i, a) in basis.iter().enumerate() {
+            for (j, b) in basis.iter().enumerate() {
+                let want = if i == j { 1.0 } else { 0.0 };
+                assert!((dot(a, b) - want).abs() <= 1e-13, "basis {i}.{j}");
+            }
+        }
+        // A general vector, and one almost in the span (the second pass's case).
+        let r = noise(n, 99);
+        let near: Vec<f64> = basis[0]
+            .iter()
+            .zip(&basis[5])
+            .zip(&r)
+            .map(|((a, b), c)| a - 2.0 * b + 1e-9 * c)
+            .collect();
+        for w0 in [noise(n, 42), near] {
+            let mut w = w0.clone();
+            let mut col = vec![0.0; basis.len() + 1];
+            orthogonalise(&mut w, &basis, &mut col);
+            let (scale, left) = (sq(&w0).sqrt(), sq(&w).sqrt());
+            for (i, v) in basis.iter().enumerate() {
+                // Orthogonal relative to what is left (1e-9 of w0 in the second case:
+                // one pass leaves ~1e-8 there, the second pass rounding).
+                let c = dot(&w, v) / left;
+                assert!(c.abs() <= 1e-12, "w . v{i} / |w| = {c:e}");
+                assert!(
+                    (col[i] - dot(&w0, v)).abs() <= 1e-13 * scale,
+                    "coefficient {i}"
+                );
+            }
+            assert_eq!(col[basis.len()], 0.0);
+            // w0 = V col + w.
+            for (k, x) in w0.iter().enumerate() {
+                let back = w[k] + basis.iter().zip(&col).map(|(v, c)| c * v[k]).sum::<f64>();
+                assert!((back - x).abs() <= 1e-13 * scale);
+            }
+        }
+    }
+
     #[test]
     fn round_stats_count_and_quantiles() {
         let times: Vec<RoundTime> = (1..=10)
