@@ -207,6 +207,31 @@ fn check_outputs(dir: &Path) -> Value {
             .as_f64()
             .expect("coordination_seconds")
     );
+    // The iterations' round trips are every round but the start's (simulate) ones.
+    let rounds: f64 = history
+        .iter()
+        .map(|h| h["round_seconds"].as_f64().expect("round_seconds"))
+        .sum();
+    let total = |kind: &str| {
+        r["round_times"][kind]["total_seconds"]
+            .as_f64()
+            .unwrap_or(0.0)
+    };
+    assert!(
+        (rounds - (total("all") - total("simulate"))).abs() <= 1e-9,
+        "round_seconds sum {rounds} against {} - {}",
+        total("all"),
+        total("simulate")
+    );
+    // error_met_seconds: when the first iteration's NSSE figures met the tolerance.
+    let met = history
+        .iter()
+        .find(|h| {
+            h["nsse_z"].as_f64().is_some_and(|v| v <= 1e-12)
+                && h["nsse_beta"].as_f64().is_none_or(|v| v <= 1e-12)
+        })
+        .and_then(|h| h["elapsed_seconds"].as_f64());
+    assert_eq!(r["error_met_seconds"].as_f64(), met);
     r
 }
 
