@@ -62,8 +62,8 @@ pub struct CentralizedSolution {
 
 /// Largest number of decisions for which the solution's Hessian eigenvalues are
 /// computed: `ring-64`'s 1280, so that its strict local minima are certified, not
-/// assumed (measured there: forming the Hessian 6.5 s, its eigenvalues 0.7 s, against
-/// about 5 s for the solve itself).
+/// assumed (measured there on one thread: forming the Hessian 6.5 s, its eigenvalues
+/// 0.7 s, against about 5 s for the solve itself).
 pub const CONDITIONING_LIMIT: usize = 1280;
 
 /// Options of the centralised solve: trust-region Newton by default, with a cautious
@@ -103,10 +103,12 @@ pub fn initial_guess(problem: &Problem) -> Vec<f64> {
         .collect()
 }
 
-/// Hessian eigenvalue range of the coupled problem at `tau`.
+/// Hessian eigenvalue range of the coupled problem at `tau` (the Hessian formed on up
+/// to two threads: at ring-64, 1280 decisions, it is most of a run's centralised time).
 pub fn conditioning(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> Conditioning {
     let mut h = DMatrix::zeros(0, 0);
-    ocp.hessian(problem, tau, &mut h);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    ocp.hessian_parallel(problem, tau, &mut h, threads);
     let eig = h.symmetric_eigenvalues();
     Conditioning {
         min_eigenvalue: eig.min(),

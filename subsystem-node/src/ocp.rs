@@ -219,6 +219,57 @@ impl Ocp {
     /// The exact Hessian of the objective at `tau`, into `out` (resized if needed).
     pub fn hessian(&mut self, problem: &Problem, tau: &[f64], out: &mut DMatrix<f64>) {
         let n = tau.len();
+        self.hessian_columns(problem, tau, 0..n, out);
+        if let Some(j) = self.arm_jacobian.as_mut() {
+            j.at.extend_from_slice(tau);
+        }
+        symmetrise(out);
+    }
+
+    /// The exact Hessian at `tau` with its columns computed by two threads, each with
+    /// its own workspace (this one and a clone), when `threads >= 2` and there are
+    /// enough columns; otherwise [`Self::hessian`]. The same numbers either way: each
+    /// column comes from the same dual sweep. Outputs of the arm Jacobian are not
+    /// recorded on this path.
+    pub fn hessian_parallel(
+        &mut self,
+        problem: &Problem,
+        tau: &[f64],
+        out: &mut DMatrix<f64>,
+        threads: usize,
+    ) {
+        let n = tau.len();
+        // Split at a multiple of the lanes, so that no sweep runs with idle lanes.
+        let mid = (n / 2).div_ceil(HESSIAN_LANES) * HESSIAN_LANES;
+        if threads < 2 || self.arm_jacobian.is_some() || mid == 0 || mid >= n {
+            return self.hessian(problem, tau, out);
+        }
+        if out.nrows() != n || out.ncols() != n {
+            *out = DMatrix::zeros(n, n);
+        }
+        let mut other = self.clone();
+        let mut right = DMatrix::zeros(n, n);
+        std::thread::scope(|scope| {
+            scope.spawn(|| other.hessian_columns(problem, tau, mid..n, &mut right));
+            self.hessian_columns(problem, tau, 0..mid, out);
+        });
+        for c in mid..n {
+            out.set_column(c, &right.column(c));
+        }
+        self.evaluations += other.evaluations;
+        symmetrise(out);
+    }
+
+    /// Columns `cols` of the exact Hessian at `tau` into `out` (resized to `n x n` if
+    /// needed), not yet symmetrised.
+    fn hessian_columns(
+        &mut self,
+        problem: &Problem,
+        tau: &[f64],
+        cols: std::ops::Range<usize>,
+        out: &mut DMatrix<f64>,
+    ) {
+        let n = tau.len();
         if out.nrows() != n || out.ncols() != n {
             *out = DMatrix::zeros(n, n);
         }
@@ -240,9 +291,9 @@ impl Ocp {
             }
             j.at.clear();
         }
-        let mut first = 0;
-        while first < n {
-            let lanes = HESSIAN_LANES.min(n - first);
+        let mut first = cols.start;
+        while first < cols.end {
+            let lanes = HESSIAN_LANES.min(cols.end - first);
             self.dual_tau.clear();
             self.dual_tau.extend(tau.iter().map(|&v| HDual::cst(v)));
             for l in 0..lanes {
@@ -278,16 +329,17 @@ impl Ocp {
             }
             first += lanes;
         }
-        if let Some(j) = self.arm_jacobian.as_mut() {
-            j.at.extend_from_slice(tau);
-        }
-        // Symmetrise the rounding.
-        for r in 0..n {
-            for c in 0..r {
-                let m = 0.5 * (out[(r, c)] + out[(c, r)]);
-                out[(r, c)] = m;
-                out[(c, r)] = m;
-            }
+    }
+}
+
+/// Symmetrises the rounding of a Hessian formed column by column.
+fn symmetrise(out: &mut DMatrix<f64>) {
+    let n = out.nrows();
+    for r in 0..n {
+        for c in 0..r {
+            let m = 0.5 * (out[(r, c)] + out[(c, r)]);
+            out[(r, c)] = m;
+            out[(c, r)] = m;
         }
     }
 }

@@ -288,6 +288,26 @@ fn hessian_matches_fd_of_gradient() {
     }
 }
 
+/// The Hessian formed on two threads is the one formed on one, to the last bit (each
+/// column comes from the same dual sweep), on three problem sizes.
+#[test]
+fn parallel_hessian_equals_sequential() {
+    for name in ["dual-arm", "ring-3", "ring-4"] {
+        let p = problem(name);
+        let mut rng = Rng(43);
+        let tau = torques(&p, &mut rng, 0.5);
+        let mut ocp = Ocp::new(&p, Cluster::coupled(&p));
+        let (mut one, mut two) = (
+            nalgebra::DMatrix::zeros(0, 0),
+            nalgebra::DMatrix::zeros(0, 0),
+        );
+        ocp.hessian(&p, &tau, &mut one);
+        ocp.hessian_parallel(&p, &tau, &mut two, 2);
+        assert_eq!(one.shape(), (tau.len(), tau.len()));
+        assert!(one == two, "{name}: the two-thread Hessian differs");
+    }
+}
+
 /// Feeding each subsystem the coupled model's interactions and prices reproduces the
 /// coupled trajectories, gradients and prices (SPEC §4 and §6), for every local-problem
 /// kind, at torques that are not optimal.
