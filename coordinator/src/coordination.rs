@@ -1262,8 +1262,24 @@ fn response_vector(layout: &Layout, responses: &[Response], out: &mut [f64]) {
 }
 
 fn scaled_norm(v: &[f64], scale: &[f64]) -> f64 {
-    let scaled: Vec<f64> = v.iter().zip(scale).map(|(a, s)| a * s).collect();
-    sq(&scaled).sqrt()
+    // The same partial sums as `dot`, without allocating the scaled vector.
+    let n = v.len().min(scale.len());
+    let (v, scale) = (&v[..n], &scale[..n]);
+    let mut acc = [0.0f64; 8];
+    for (x, s) in v.chunks_exact(8).zip(scale.chunks_exact(8)) {
+        for l in 0..8 {
+            let y = x[l] * s[l];
+            acc[l] += y * y;
+        }
+    }
+    let tail: f64 = v
+        .chunks_exact(8)
+        .remainder()
+        .iter()
+        .zip(scale.chunks_exact(8).remainder())
+        .map(|(a, s)| (a * s) * (a * s))
+        .sum();
+    (acc.iter().sum::<f64>() + tail).sqrt()
 }
 
 /// What one Newton–Krylov update did.
@@ -1819,6 +1835,9 @@ mod tests {
                 (dot(&a, &b) - plain).abs() <= 1e-12 * (1.0 + plain.abs()),
                 "n = {n}"
             );
+            // The scaled norm sums exactly as `dot` of the scaled vector with itself.
+            let scaled: Vec<f64> = a.iter().zip(&b).map(|(x, s)| x * s).collect();
+            assert_eq!(scaled_norm(&a, &b), sq(&scaled).sqrt(), "n = {n}");
         }
     }
 
