@@ -106,12 +106,43 @@ fn render<F: Figure>(figure: &F, dir: &Path) -> Result<Vec<PathBuf>> {
         figure.draw(&root)?;
         root.present().map_err(drawing)?;
     }
+    let svg_text = without_degenerate_polylines(&svg_text);
     let svg = write_output(dir, &format!("{}.svg", figure.name()), &svg_text)?;
     let png = dir.join(format!("{}.png", figure.name()));
     let bytes =
         rasterise(&svg_text, size).with_context(|| format!("rendering {}", png.display()))?;
     std::fs::write(&png, bytes).with_context(|| format!("cannot write {}", png.display()))?;
     Ok(vec![svg, png])
+}
+
+/// `svg` without the `<polyline>` elements whose points all coincide. plotters splits a
+/// dashed line into one polyline per dash, and where a dash ends at the line's end it can
+/// round to a single pixel; tiny-skia then fails to stroke it and logs a warning for
+/// each (ring-64's figures: eleven). Such a polyline draws nothing.
+fn without_degenerate_polylines(svg: &str) -> String {
+    let mut out = String::with_capacity(svg.len());
+    let mut rest = svg;
+    while let Some(start) = rest.find("<polyline") {
+        let Some(len) = rest[start..].find("/>").map(|e| e + 2) else {
+            break;
+        };
+        let element = &rest[start..start + len];
+        let degenerate = element
+            .split_once("points=\"")
+            .and_then(|(_, p)| p.split_once('"'))
+            .is_some_and(|(points, _)| {
+                let mut it = points.split_whitespace();
+                let first = it.next();
+                it.all(|p| Some(p) == first)
+            });
+        out.push_str(&rest[..start]);
+        if !degenerate {
+            out.push_str(element);
+        }
+        rest = &rest[start + len..];
+    }
+    out.push_str(rest);
+    out
 }
 
 /// The PNG of an SVG drawing of `size` px, its text set in the embedded font.
@@ -724,5 +755,35 @@ impl Figure for Load<'_> {
             .draw()
             .map_err(drawing)?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::without_degenerate_polylines;
+
+    #[test]
+    fn drops_only_polylines_whose_points_coincide() {
+        let svg = concat!(
+            "<svg>\n",
+            "<polyline stroke=\"#1F77B4\" points=\"777,571 778,571 \"/>\n",
+            "<polyline stroke=\"#1F77B4\" points=\"789,571 789,571 \"/>\n",
+            "<polyline stroke=\"#D62728\" points=\"80,502 \"/>\n",
+            "<circle cx=\"1\" cy=\"2\" r=\"3\"/>\n",
+            "</svg>\n"
+        );
+        assert_eq!(
+            without_degenerate_polylines(svg),
+            concat!(
+                "<svg>\n",
+                "<polyline stroke=\"#1F77B4\" points=\"777,571 778,571 \"/>\n",
+                "\n",
+                "\n",
+                "<circle cx=\"1\" cy=\"2\" r=\"3\"/>\n",
+                "</svg>\n"
+            )
+        );
+        let plain = "<svg><rect x=\"0\"/></svg>";
+        assert_eq!(without_degenerate_polylines(plain), plain);
     }
 }
