@@ -203,9 +203,20 @@ fn run(args: &Args) -> Result<ExitCode> {
                     .send_setup(spec.subsystem, &scenario_toml, &settings)
                     .with_context(|| format!("sending Setup to {}", spec.subsystem))?;
             }
-            Ok(registered)
+            // The coordination, and its clock, start when every node is set up.
+            let subsystems: Vec<_> = specs.iter().map(|s| s.subsystem).collect();
+            let ready = transport
+                .link()
+                .wait_ready_of(&subsystems, Instant::now() + wait)
+                .with_context(|| {
+                    format!(
+                        "waiting up to {} s for the nodes of run {run} to finish their setup",
+                        wait.as_secs_f64()
+                    )
+                })?;
+            Ok((registered, ready))
         });
-    let registered = match registered {
+    let (registered, ready) = match registered {
         Ok(r) => r,
         Err(e) => {
             // Tell the nodes that did come, then remove what the run created.
@@ -248,6 +259,7 @@ fn run(args: &Args) -> Result<ExitCode> {
         name: "coordinator".into(),
         pid: std::process::id(),
         peak_rss_kb: own_peak,
+        setup_seconds: None,
     });
     report.processes.extend(registered.iter().map(|r| {
         ProcessInfo {
@@ -257,6 +269,10 @@ fn run(args: &Args) -> Result<ExitCode> {
                 .iter()
                 .find(|(p, _)| *p == r.pid)
                 .and_then(|(_, k)| *k),
+            setup_seconds: ready
+                .iter()
+                .find(|s| s.subsystem == r.subsystem)
+                .map(|s| s.setup_micros as f64 * 1e-6),
         }
     }));
     report.wall_seconds = t0.elapsed().as_secs_f64();

@@ -39,7 +39,7 @@ impl From<CostParts<f64>> for CostSplit {
 }
 
 /// One process of a run.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ProcessInfo {
     /// `coordinator`, `arm-1`, ..., `object`.
     pub name: String,
@@ -49,6 +49,10 @@ pub struct ProcessInfo {
     /// read (Linux).
     #[serde(default)]
     pub peak_rss_kb: Option<u64>,
+    /// How long a node took from `Setup` to `Ready` (s): parsing the scenario, building
+    /// and warming up its local problem. Outside the coordination's time.
+    #[serde(default)]
+    pub setup_seconds: Option<f64>,
 }
 
 /// Peak resident memory (`VmHWM`, kB) of process `pid` (`None` for this process), read

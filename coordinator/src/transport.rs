@@ -71,7 +71,9 @@ pub struct InProcess {
 }
 
 impl InProcess {
-    /// Local problems for every subsystem of `problem` (arms with `kind`).
+    /// Local problems for every subsystem of `problem` (arms with `kind`), warmed up as
+    /// a node process warms up its own (see [`LocalProblem::warm_up`]), so that both
+    /// transports start their first round alike.
     pub fn new(problem: &Problem, kind: LocalKind, options: SolverOptions) -> Result<Self> {
         let mut locals = Vec::new();
         for a in 0..problem.arm_count() {
@@ -88,6 +90,13 @@ impl InProcess {
             kind,
             options,
         )?);
+        for local in &mut locals {
+            let subsystem = local.subsystem;
+            local.warm_up().map_err(|source| Error::Local {
+                subsystem: subsystem.to_string(),
+                source,
+            })?;
+        }
         let threads = std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1);

@@ -185,6 +185,13 @@ pub enum ProtocolError {
         missing: Vec<SubsystemId>,
     },
 
+    /// Registered nodes did not report their setup done (`Ready`) before the deadline.
+    #[error("setup timed out; not ready: {missing:?}")]
+    SetupTimeout {
+        /// Subsystems that did not send `Ready`.
+        missing: Vec<SubsystemId>,
+    },
+
     /// A node process of the run died (found dead by iceoryx2's liveness scan).
     #[error("node process of {0} died")]
     NodeDied(SubsystemId),

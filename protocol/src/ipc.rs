@@ -784,6 +784,68 @@ impl CoordinatorLink {
         deadline: Instant,
         on_death: OnDeath,
     ) -> Result<Vec<Register>, ProtocolError> {
+        let accept = |i: usize, s: SubsystemId, msg: ControlToCoordinator| match msg {
+            ControlToCoordinator::Register(r) => r.validate(s).map(|()| {
+                info!(subsystem = %s, pid = r.pid, "node registered");
+                self.pids.borrow_mut()[i] = Some(r.pid);
+                Some(r)
+            }),
+            // The word of a process that was set up before (a restart's predecessor, or
+            // a replacement whose Ready nobody waited for): not a registration.
+            ControlToCoordinator::Ready(_) => Ok(None),
+        };
+        let timeout = |missing| ProtocolError::RegistrationTimeout { missing };
+        self.wait_control_of(subsystems, deadline, on_death, &accept, &timeout)
+    }
+
+    /// Waits for a `Ready` (the answer to this session's `Setup`) of each of
+    /// `subsystems`, returned in that order. A node that dies first gives
+    /// `Err(NodeDied)`, one that does not answer by the deadline
+    /// `Err(SetupTimeout)`; a `Register` meanwhile (a replacement process) is an error
+    /// too, since it would need `Setup` again.
+    pub fn wait_ready_of(
+        &self,
+        subsystems: &[SubsystemId],
+        deadline: Instant,
+    ) -> Result<Vec<node_to_coordinator::Ready>, ProtocolError> {
+        let accept = |_: usize, s: SubsystemId, msg: ControlToCoordinator| match msg {
+            ControlToCoordinator::Ready(r) if r.subsystem != s => {
+                Err(ProtocolError::RegistrationMismatch {
+                    channel: s,
+                    claimed: r.subsystem,
+                })
+            }
+            ControlToCoordinator::Ready(r) if r.nonce != self.nonce => {
+                Err(ProtocolError::NonceMismatch {
+                    expected: self.nonce,
+                    got: r.nonce,
+                })
+            }
+            ControlToCoordinator::Ready(r) => {
+                info!(subsystem = %s, setup_ms = r.setup_micros as f64 / 1e3, "node set up");
+                Ok(Some(r))
+            }
+            ControlToCoordinator::Register(_) => Err(ProtocolError::NodeDied(s)),
+        };
+        let timeout = |missing| ProtocolError::SetupTimeout { missing };
+        self.wait_control_of(subsystems, deadline, OnDeath::Fail, &accept, &timeout)
+    }
+
+    /// The wait of [`Self::wait_registrations_of`] and [`Self::wait_ready_of`]: drains
+    /// the control channels of `subsystems` until `accept` took a message of each
+    /// (`Ok(None)`: skip it), with the dead-node scans and the deadline.
+    fn wait_control_of<T>(
+        &self,
+        subsystems: &[SubsystemId],
+        deadline: Instant,
+        on_death: OnDeath,
+        accept: &dyn Fn(
+            usize,
+            SubsystemId,
+            ControlToCoordinator,
+        ) -> Result<Option<T>, ProtocolError>,
+        timeout: &dyn Fn(Vec<SubsystemId>) -> ProtocolError,
+    ) -> Result<Vec<T>, ProtocolError> {
         let mut indices = Vec::with_capacity(subsystems.len());
         for s in subsystems {
             let i = self
@@ -793,7 +855,7 @@ impl CoordinatorLink {
                 .ok_or(ProtocolError::UnknownSubsystem(*s))?;
             indices.push(i);
         }
-        let mut got: Vec<Option<Register>> = vec![None; indices.len()];
+        let mut got: Vec<Option<T>> = indices.iter().map(|_| None).collect();
         let mut failure: Option<ProtocolError> = None;
         let waitset = new_waitset()?;
         let mut guards = Vec::with_capacity(indices.len());
@@ -821,7 +883,7 @@ impl CoordinatorLink {
                     .filter(|(_, r)| r.is_none())
                     .map(|(s, _)| *s)
                     .collect();
-                return Err(ProtocolError::RegistrationTimeout { missing });
+                return Err(timeout(missing));
             }
             let mut reap = false;
             let mut died: Vec<usize> = Vec::new();
@@ -869,17 +931,13 @@ impl CoordinatorLink {
                 loop {
                     match p.control_in.receive() {
                         Ok(Some(sample)) => {
-                            let msg = ControlToCoordinator::decode(sample.payload()).and_then(
-                                |ControlToCoordinator::Register(r)| r.validate(s).map(|()| r),
-                            );
+                            let msg = ControlToCoordinator::decode(sample.payload())
+                                .and_then(|m| accept(i, s, m));
                             match msg {
-                                Ok(r) => {
-                                    info!(subsystem = %s, pid = r.pid, "node registered");
-                                    self.pids.borrow_mut()[i] = Some(r.pid);
-                                    got[k] = Some(r);
-                                }
+                                Ok(Some(r)) => got[k] = Some(r),
+                                Ok(None) => {}
                                 Err(e) => {
-                                    warn!(subsystem = %s, error = %e, "bad registration");
+                                    warn!(subsystem = %s, error = %e, "bad control message");
                                     failure.get_or_insert(ProtocolError::InvalidFrom {
                                         subsystem: s,
                                         source: Box::new(e),
@@ -1317,6 +1375,22 @@ impl NodeLink {
         link.control_out.send((), &register)?;
         info!(run = %run, subsystem = %subsystem, "node link open, registered");
         Ok(link)
+    }
+
+    /// Tells the coordinator that this node has done what `Setup` asked, `setup` after
+    /// receiving it (a `Ready` with the session's nonce). Call it once, after
+    /// [`NodeLink::set_response_capacity`].
+    pub fn send_ready(&self, setup: Duration) -> Result<(), ProtocolError> {
+        let nonce = self.nonce.ok_or_else(|| {
+            ProtocolError::Decode("Ready before Setup: no session nonce yet".into())
+        })?;
+        let ready = ControlToCoordinator::Ready(node_to_coordinator::Ready {
+            subsystem: self.subsystem,
+            nonce,
+            setup_micros: u64::try_from(setup.as_micros()).unwrap_or(u64::MAX),
+        })
+        .encode()?;
+        self.control_out.send((), &ready)
     }
 
     /// Re-creates the response publisher with room for `capacity` `f64` (a node learns its

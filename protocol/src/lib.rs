@@ -24,11 +24,11 @@ pub use coordinator_to_node::{
 pub use error::ProtocolError;
 pub use naming::{run_config, service_name, Channel, RunId, SubsystemId};
 pub use node_to_coordinator::{
-    ControlToCoordinator, Register, Response, ResponseHeader, SolveStatus, SolveSummary,
+    ControlToCoordinator, Ready, Register, Response, ResponseHeader, SolveStatus, SolveSummary,
 };
 
 /// Version of this protocol; bump on any change of a header, a control message or a name.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// The `kind` field of both hot-path headers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

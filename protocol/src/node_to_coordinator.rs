@@ -215,11 +215,27 @@ impl Register {
     }
 }
 
+/// A node's word that it has done what `Setup` asked: its local problem is built and
+/// warmed up, and the next thing it waits for is a round. The coordinator starts the
+/// coordination (and its clock) only when every node said so.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Ready {
+    /// The node's subsystem.
+    pub subsystem: SubsystemId,
+    /// The session nonce of the `Setup` it answers.
+    pub nonce: u64,
+    /// How long the setup took (µs): parsing the scenario, building and warming up the
+    /// local problem, sizing the response publisher.
+    pub setup_micros: u64,
+}
+
 /// A control-plane message to the coordinator.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ControlToCoordinator {
     /// See [`Register`].
     Register(Register),
+    /// See [`Ready`].
+    Ready(Ready),
 }
 
 impl ControlToCoordinator {

@@ -62,6 +62,7 @@ fn node_main(run: RunId, subsystem: SubsystemId) -> Result<u64, ProtocolError> {
             NodeEvent::Control(ControlToNode::Setup(setup)) => {
                 assert_eq!(setup.subsystem, subsystem);
                 assert_eq!(setup.scenario_toml, "samples = 801\n");
+                link.send_ready(Duration::from_micros(1234))?;
             }
             NodeEvent::Control(ControlToNode::Shutdown(_)) => return Ok(answered),
             NodeEvent::Prediction(p) => {
@@ -98,6 +99,13 @@ fn coordinator_session(run: &RunId, subsystems: &[SubsystemId], rounds: u64) {
     assert_eq!(registered.len(), subsystems.len());
     for s in subsystems {
         link.send_setup(*s, "samples = 801\n", b"opaque").unwrap();
+    }
+    // Every node answers its Setup with Ready (this session's nonce, its own channel).
+    let ready = link
+        .wait_ready_of(subsystems, Instant::now() + WAIT)
+        .unwrap();
+    for (r, s) in ready.iter().zip(subsystems) {
+        assert_eq!((r.subsystem, r.setup_micros), (*s, 1234));
     }
     for round in 1..=rounds {
         for spec in &specs {

@@ -170,6 +170,41 @@ impl LocalProblem {
         })
     }
 
+    /// Runs every kind of round once on made-up predictions (the object at rest at its
+    /// initial position, zero prices: a short solve, a tangent, and the transposed
+    /// tangent where the local problem has one) and then
+    /// forgets everything it computed, so that the first rounds of a run pay no first-
+    /// touch page faults of the dual-number workspaces: a node does this before it
+    /// reports ready, as a real-time loop pre-faults its memory before the first cycle.
+    /// Afterwards every round answers exactly as it would have without it (tested bit
+    /// for bit).
+    pub fn warm_up(&mut self) -> crate::Result<()> {
+        let samples = self.problem.samples();
+        let r0 = self.problem.object.r0;
+        let first: Vec<f64> = (0..samples).flat_map(|_| r0).collect();
+        let second = vec![0.0; 2 * samples];
+        let tau = self.tau.clone();
+        let options = self.options;
+        self.options.max_iterations = self.options.max_iterations.min(2);
+        let warmed = (|| -> crate::Result<()> {
+            self.simulate(&first, &second)?;
+            self.respond(&first, &second)?;
+            self.tangent(&first, &second)?;
+            let object_aware_arm =
+                self.kind == LocalKind::ObjectAware && matches!(self.subsystem, Subsystem::Arm(_));
+            if !object_aware_arm {
+                self.adjoint(&first, &second)?;
+            }
+            Ok(())
+        })();
+        self.options = options;
+        self.tau = tau;
+        self.curvature = Curvature::default();
+        self.factors = None;
+        self.ocp.forget_arm_jacobian();
+        warmed
+    }
+
     /// Current torques (the warm start of the next round).
     pub fn torques(&self) -> &[f64] {
         &self.tau

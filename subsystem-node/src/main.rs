@@ -177,8 +177,15 @@ impl Worker {
                 scenario.name
             ),
         };
-        let local = LocalProblem::new(&problem, subsystem, settings.local_kind, settings.solver)
-            .with_context(|| format!("local problem of {id}"))?;
+        let mut local =
+            LocalProblem::new(&problem, subsystem, settings.local_kind, settings.solver)
+                .with_context(|| format!("local problem of {id}"))?;
+        // Fault the workspaces in now, not in the first rounds (see `warm_up`).
+        if !settings.trivial {
+            local
+                .warm_up()
+                .with_context(|| format!("warming up the local problem of {id}"))?;
+        }
         let samples = problem.samples();
         let shape = |n: usize| -> Result<Shape> {
             Ok(Shape::new(
@@ -319,9 +326,15 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
                 idle.as_secs_f64()
             ),
             Some(NodeEvent::Control(ControlToNode::Setup(setup))) => {
+                let received = Instant::now();
+                if faults.crash_in_setup {
+                    fault::crash(id, "during setup");
+                }
                 let worker = Worker::new(id, &setup)?;
                 link.set_response_capacity(worker.payload.len())
                     .context("sizing the response publisher")?;
+                link.send_ready(received.elapsed())
+                    .context("reporting the setup done")?;
                 break worker;
             }
             Some(NodeEvent::Control(ControlToNode::Shutdown(s))) => {
@@ -459,6 +472,7 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
 /// | fault | what the node does |
 /// |---|---|
 /// | `crash-after-register` | aborts (no cleanup, like SIGKILL) right after registering |
+/// | `crash-in-setup` | aborts on receiving `Setup`, before it answers `Ready` |
 /// | `crash-at-round:K` | aborts on receiving the predictions of round `K` (or later) |
 /// | `hang-at-round:K` | from round `K` on answers nothing and ignores `Shutdown` (alive but stuck; gives up after 60 s) |
 /// | `ignore-sigterm` | logs SIGINT/SIGTERM and carries on |
@@ -493,6 +507,7 @@ mod fault {
     #[derive(Debug, Default)]
     pub struct Faults {
         pub crash_after_register: bool,
+        pub crash_in_setup: bool,
         pub ignore_sigterm: bool,
         pub wrong_nonce: bool,
         at: Vec<(u64, Fault)>,
@@ -543,6 +558,7 @@ mod fault {
                 };
                 match name {
                     "crash-after-register" => faults.crash_after_register = true,
+                    "crash-in-setup" => faults.crash_in_setup = true,
                     "ignore-sigterm" => faults.ignore_sigterm = true,
                     "wrong-nonce" => faults.wrong_nonce = true,
                     "crash-at-round" => faults.at.push(timed(Fault::Crash)?),
@@ -555,7 +571,7 @@ mod fault {
                     other => bail!("{VAR}: unknown fault {other:?} in {entry:?}"),
                 }
             }
-            if faults.any() || faults.crash_after_register {
+            if faults.any() || faults.crash_after_register || faults.crash_in_setup {
                 warn!(subsystem = %id, faults = ?faults, "fault injection active ({VAR})");
             }
             Ok(faults)

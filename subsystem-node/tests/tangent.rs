@@ -205,3 +205,72 @@ fn object_aware_arms_refuse_the_transposed_response() {
     let e = local.adjoint(&first, &second).unwrap_err().to_string();
     assert!(e.contains("price-only"), "{e}");
 }
+
+/// A warmed-up local problem answers every kind of round exactly (bit for bit) as a
+/// fresh one: the warm-up leaves no model, factors or torques behind.
+#[test]
+fn warm_up_changes_no_answer() {
+    for (name, subsystem, kind) in [
+        ("dual-arm", Subsystem::Arm(0), LocalKind::ObjectAware),
+        ("dual-arm", Subsystem::Object, LocalKind::ObjectAware),
+        ("ring-4", Subsystem::Arm(2), LocalKind::PriceOnly),
+        ("ring-4", Subsystem::Object, LocalKind::PriceOnly),
+    ] {
+        let p = problem(name);
+        let (first, second) = predictions(&p, subsystem, kind);
+        let fresh = LocalProblem::new(&p, subsystem, kind, default_options(kind)).unwrap();
+        let mut warm = fresh.clone();
+        warm.warm_up().unwrap();
+        assert_eq!(warm.torques(), fresh.torques(), "{name} {subsystem}");
+        assert_eq!(warm.hessians_formed(), 0, "{name} {subsystem}");
+        let mut fresh = fresh;
+        let d1: Vec<f64> = first.iter().map(|v| 1e-3 * v).collect();
+        for l in [&mut fresh, &mut warm] {
+            l.options_mut().max_iterations = 100;
+        }
+        let run = |l: &mut LocalProblem| {
+            let s = l.simulate(&first, &second).unwrap();
+            let r = l.respond(&first, &second).unwrap();
+            let t = l.tangent(&d1, &second).unwrap();
+            // The second solve starts from the first one's Hessian, if it kept one.
+            let r2 = l
+                .respond(
+                    &d1.iter()
+                        .zip(&first)
+                        .map(|(a, b)| a + b)
+                        .collect::<Vec<_>>(),
+                    &second,
+                )
+                .unwrap();
+            (
+                [
+                    s.positions,
+                    s.price,
+                    r.positions,
+                    r.price,
+                    r.torques,
+                    r2.positions,
+                    r2.price,
+                    r2.torques,
+                ],
+                [t.positions, t.price, t.torques],
+                [
+                    r.report.iterations,
+                    r2.report.iterations,
+                    r.report.evaluations,
+                    r2.report.evaluations,
+                ],
+            )
+        };
+        let (a, b) = (run(&mut fresh), run(&mut warm));
+        assert_eq!(
+            a, b,
+            "{name} {subsystem} {kind:?}: the warm-up changed an answer"
+        );
+        assert_eq!(
+            fresh.hessians_formed(),
+            warm.hessians_formed(),
+            "{name} {subsystem}"
+        );
+    }
+}

@@ -80,12 +80,9 @@ fn relative(a: f64, b: f64) -> f64 {
     (a - b).abs() / b.abs().max(1.0)
 }
 
-#[test]
-fn a_node_crashing_mid_round_is_detected_within_a_second() {
-    let mut fx = Fixture::new();
-    let out = fx.temp_dir("crash");
-    let (i, code) = faulty_launch(&mut fx, &out, "arm-1=crash-at-round:3", &[], &[]);
-    assert_eq!(code, Some(1), "launch fails");
+/// From a node's "fault injection: crashing" line to the coordinator's error in the
+/// output of launch process `i`.
+fn detection(fx: &mut Fixture, i: usize) -> Duration {
     let p = fx.proc(i);
     let crashed = p
         .line_time("fault injection: crashing")
@@ -93,7 +90,16 @@ fn a_node_crashing_mid_round_is_detected_within_a_second() {
     let noticed = p
         .line_time("coordinator: error:")
         .expect("coordinator error");
-    let took = noticed.saturating_duration_since(crashed);
+    noticed.saturating_duration_since(crashed)
+}
+
+#[test]
+fn a_node_crashing_mid_round_is_detected_within_a_second() {
+    let mut fx = Fixture::new();
+    let out = fx.temp_dir("crash");
+    let (i, code) = faulty_launch(&mut fx, &out, "arm-1=crash-at-round:3", &[], &[]);
+    assert_eq!(code, Some(1), "launch fails");
+    let took = detection(&mut fx, i);
     eprintln!(
         "crash mid-round detected after {:.0} ms",
         took.as_secs_f64() * 1e3
@@ -113,27 +119,23 @@ fn a_node_crashing_mid_round_is_detected_within_a_second() {
 }
 
 #[test]
-fn a_node_crashing_after_registering_is_detected_within_a_second() {
-    let mut fx = Fixture::new();
-    let out = fx.temp_dir("crash-register");
-    let (i, code) = faulty_launch(&mut fx, &out, "object=crash-after-register", &[], &[]);
-    assert_eq!(code, Some(1));
-    let p = fx.proc(i);
-    let crashed = p
-        .line_time("fault injection: crashing")
-        .expect("crash line");
-    let noticed = p
-        .line_time("coordinator: error:")
-        .expect("coordinator error");
-    let took = noticed.saturating_duration_since(crashed);
-    eprintln!(
-        "crash after registering detected after {:.0} ms",
-        took.as_secs_f64() * 1e3
-    );
-    assert!(took < DETECTION, "detected after {took:?}");
-    let error = error_line(&mut fx, i, "coordinator: error:");
-    assert!(error.contains("object"), "{error}");
-    assert_clean(&mut fx, i);
+fn a_node_crashing_after_registering_or_in_its_setup_is_detected_within_a_second() {
+    for fault in ["object=crash-after-register", "object=crash-in-setup"] {
+        let mut fx = Fixture::new();
+        let out = fx.temp_dir("crash-register");
+        let (i, code) = faulty_launch(&mut fx, &out, fault, &[], &[]);
+        assert_eq!(code, Some(1), "{fault}");
+        let took = detection(&mut fx, i);
+        eprintln!("{fault}: detected after {:.0} ms", took.as_secs_f64() * 1e3);
+        assert!(took < DETECTION, "{fault}: detected after {took:?}");
+        let error = error_line(&mut fx, i, "coordinator: error:");
+        assert!(error.contains("object"), "{fault}: {error}");
+        assert!(
+            !fault.ends_with("in-setup") || error.contains("finish their setup"),
+            "{fault}: names the activity: {error}"
+        );
+        assert_clean(&mut fx, i);
+    }
 }
 
 #[test]
