@@ -584,8 +584,15 @@ pub fn default_options(kind: LocalKind) -> SolverOptions {
     if kind == LocalKind::PriceOnly {
         o.method = crate::solver::LocalMethod::Stationary;
     }
+    // Between exact Hessians, two secant updates of the model (measured on dual-arm
+    // in-process: solve rounds 25 -> 19 ms, local Newton iterations 82 -> 116, the same
+    // outer iterations, rounds and optimum on dual-arm and ring-2 .. ring-32).
+    o.quasi_newton_updates = QUASI_NEWTON_UPDATES;
     o
 }
+
+/// See [`default_options`].
+pub const QUASI_NEWTON_UPDATES: usize = 2;
 
 /// Exogenous inputs are exposed for tests that build local problems by hand.
 pub fn exogenous_of(local: &LocalProblem) -> &Exogenous {

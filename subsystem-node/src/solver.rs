@@ -104,6 +104,12 @@ pub struct SolverOptions {
     pub decrement_tolerance: f64,
     /// Largest step (max-norm, N m) of the stationary-point method.
     pub trust_radius: f64,
+    /// Where a step with a reused Hessian model did not cut the gradient tenfold, the
+    /// dense trust-region method corrects the model by a BFGS update up to this many
+    /// times in a row before it forms an exact Hessian again (0: always the exact one).
+    /// Convergence is still declared only with an exact Hessian.
+    #[serde(default)]
+    pub quasi_newton_updates: usize,
 }
 
 impl Default for SolverOptions {
@@ -115,6 +121,7 @@ impl Default for SolverOptions {
             step_tolerance: 1e-9,
             decrement_tolerance: 1e-26,
             trust_radius: 5.0,
+            quasi_newton_updates: 0,
         }
     }
 }
@@ -596,6 +603,7 @@ fn trust_region(
     let mut radius = options.trust_radius.max(1e-3) * (n as f64).sqrt();
     // A Hessian from an earlier solve is a model to start with, not a fresh one.
     let mut need_hessian = !curvature.fits(n);
+    let mut updates = 0usize;
     while report.iterations < options.max_iterations {
         if !cost.is_finite() || g.iter().any(|v| !v.is_finite()) {
             report.status = SolveStatus::Diverged;
@@ -606,6 +614,7 @@ fn trust_region(
             break;
         }
         if need_hessian {
+            updates = 0;
             curvature.form(obj, tau);
             if curvature.matrix.iter().any(|v| !v.is_finite()) {
                 report.status = SolveStatus::Diverged;
@@ -688,10 +697,25 @@ fn trust_region(
             let g_old = norm(&g);
             tau.copy_from_slice(&trial);
             cost = c_new;
+            let y: Vec<f64> = obj
+                .last_gradient()
+                .iter()
+                .zip(&g)
+                .map(|(a, b)| a - b)
+                .collect();
             g.copy_from_slice(obj.last_gradient());
             // A Hessian from the point just left (exact there) keeps serving while
             // its steps cut the gradient fast; otherwise form one here.
             need_hessian = !(ratio > 0.25 && norm(&g) <= REUSE_CONTRACTION * g_old);
+            // Or a secant correction of the model, a few times between exact ones.
+            if need_hessian
+                && updates < options.quasi_newton_updates
+                && bfgs_update(&mut curvature.matrix, &d, &y)
+            {
+                curvature.at.clear();
+                need_hessian = false;
+                updates += 1;
+            }
             if is_newton && exact && step_rel <= options.step_tolerance {
                 report.status = SolveStatus::Converged;
                 break;
@@ -722,6 +746,21 @@ fn trust_region(
         report.status = SolveStatus::Diverged;
     }
     report
+}
+
+/// The BFGS update of the model `h` for the step `s` and the gradient change `y`;
+/// `false` (and `h` unchanged) where the curvature `y.s` is not clearly positive.
+fn bfgs_update(h: &mut DMatrix<f64>, s: &DVector<f64>, y: &[f64]) -> bool {
+    let y = DVector::from_column_slice(y);
+    let ys = y.dot(s);
+    let hs = &*h * s;
+    let shs = s.dot(&hs);
+    if !(ys > 1e-12 * y.norm() * s.norm() && shs > 0.0) {
+        return false;
+    }
+    *h -= &hs * hs.transpose() / shs;
+    *h += &y * y.transpose() / ys;
+    true
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
