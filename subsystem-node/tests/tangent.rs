@@ -274,3 +274,48 @@ fn warm_up_changes_no_answer() {
         );
     }
 }
+
+/// The local solves' BFGS corrections of a reused Hessian save exact Hessians and change
+/// nothing of the answer: the same solution (to the solver's tolerance) as with an exact
+/// Hessian at every re-form, over a sequence of rounds with moving predictions, and the
+/// tangents after each still match (they use a Hessian exact at the solution).
+#[test]
+fn quasi_newton_updates_save_hessians_not_accuracy() {
+    let p = problem("dual-arm");
+    let kind = LocalKind::ObjectAware;
+    let (first, second) = predictions(&p, Subsystem::Arm(0), kind);
+    let mut exact_only = default_options(kind);
+    exact_only.quasi_newton_updates = 0;
+    let with_updates = default_options(kind);
+    assert!(with_updates.quasi_newton_updates > 0);
+    let mut a = LocalProblem::new(&p, Subsystem::Arm(0), kind, exact_only).unwrap();
+    let mut b = LocalProblem::new(&p, Subsystem::Arm(0), kind, with_updates).unwrap();
+    for k in 0..4 {
+        // Predictions that move from round to round, as in a coordination.
+        let s = 1.0 + 0.02 * k as f64;
+        let f: Vec<f64> = first.iter().map(|v| v * s).collect();
+        let g: Vec<f64> = second.iter().map(|v| v * s).collect();
+        let (ra, rb) = (a.respond(&f, &g).unwrap(), b.respond(&f, &g).unwrap());
+        assert_eq!(ra.report.status, rb.report.status, "round {k}");
+        let dtau = ra
+            .torques
+            .iter()
+            .zip(&rb.torques)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(dtau <= 1e-8, "round {k}: torques {dtau:e} apart");
+        let (ta, tb) = (a.tangent(&f, &g).unwrap(), b.tangent(&f, &g).unwrap());
+        let scale = ta.price.iter().fold(1e-300f64, |m, v| m.max(v.abs()));
+        let dt = ta
+            .price
+            .iter()
+            .zip(&tb.price)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(dt <= 1e-6 * scale, "round {k}: tangents {dt:e} apart");
+    }
+    eprintln!(
+        "exact Hessians formed: {} without updates, {} with",
+        a.hessians_formed(),
+        b.hessians_formed()
+    );
+    assert!(b.hessians_formed() < a.hessians_formed());
+}
