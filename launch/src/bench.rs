@@ -181,20 +181,20 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             eprintln!("bench: {m}");
         }
     };
-    // The two transports alternate, three runs each, and every round of a transport's
-    // runs is pooled: the machine's load drifts over seconds, and back-to-back single
-    // runs measured overhead ratios of +0.25 and -0.29 on the same build.
+    // The two transports alternate, ROUND_RUNS runs each, and every round of a
+    // transport's runs is pooled: the machine's load drifts over seconds, and back-to-back
+    // single runs measured overhead ratios of +0.25 and -0.29 on the same build.
     let (mut ipc, mut inproc) = (Vec::new(), Vec::new());
-    for k in 1..=3 {
+    for k in 1..=ROUND_RUNS {
         say(&format!(
-            "dual-arm rounds (anderson: one exchange per iteration), iceoryx2, run {k} of 3"
+            "dual-arm rounds (anderson: one exchange per iteration), iceoryx2, run {k} of {ROUND_RUNS}"
         ));
         ipc.push(launch_run(
             out,
             &format!("rounds-iceoryx2-{k}"),
             &["dual-arm", "--method", "anderson"],
         )?);
-        say(&format!("the same in-process, run {k} of 3"));
+        say(&format!("the same in-process, run {k} of {ROUND_RUNS}"));
         inproc.push(launch_run(
             out,
             &format!("rounds-in-process-{k}"),
@@ -365,6 +365,11 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
 
 /// Runs of the default method on `dual-arm` as processes.
 const DEFAULT_RUNS: usize = 5;
+
+/// Alternating runs of each transport whose rounds are pooled for the round cost (three
+/// runs each gave overhead ratios of 0.013, 0.054 and 0.090 in three bench runs of one
+/// build; six average over more of the drift, for a few seconds more).
+const ROUND_RUNS: usize = 6;
 
 fn kb(v: Option<u64>) -> String {
     v.map(|k| format!("{:.1} MB", k as f64 / 1024.0))
