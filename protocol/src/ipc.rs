@@ -31,7 +31,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -180,6 +180,20 @@ where
             .notify_with_custom_event_id(EVENT_SENT)
             .map_err(|e| ProtocolError::ipc(format!("notify on {}", self.name), e))?;
         Ok(())
+    }
+}
+
+impl<T, H> Tx<T, H>
+where
+    T: Elem,
+    H: Hdr,
+{
+    /// Notifies the event service without sending a sample (wakes the receiver).
+    fn wake(&self) -> Result<(), ProtocolError> {
+        self.notifier
+            .notify_with_custom_event_id(EVENT_SENT)
+            .map(|_| ())
+            .map_err(|e| ProtocolError::ipc(format!("notify on {}", self.name), e))
     }
 }
 
@@ -999,7 +1013,10 @@ impl CoordinatorLink {
             settings: settings.to_vec(),
         })
         .encode()?;
-        self.port(subsystem)?.control_out.send((), &bytes)
+        let p = self.port(subsystem)?;
+        p.control_out.send((), &bytes)?;
+        // A node waits on its predictions event alone (see `NodeLink::wait`).
+        p.predictions.wake()
     }
 
     /// Sends the predictions of `round` to `subsystem`; `data` must have the length of the
@@ -1491,87 +1508,83 @@ impl NodeLink {
     }
 
     fn wait_once(&mut self, timeout: Duration) -> Result<(), ProtocolError> {
-        let waitset = new_waitset()?;
-        let control_guard = attach(&waitset, &self.control_in.listener, &self.control_in.name)?;
-        let prediction_guard =
-            attach(&waitset, &self.predictions.listener, &self.predictions.name)?;
-        let tick = waitset
-            .attach_interval(self.options.liveness_period)
-            .map_err(|e| ProtocolError::ipc("attach liveness interval", e))?;
+        // One listener, no WaitSet: the coordinator notifies the predictions event after
+        // every message to this node, `Setup` included (see `CoordinatorLink::send_setup`),
+        // so waking on it and then draining both channels misses nothing. A WaitSet built
+        // per wait, with its two attachments and the liveness interval, cost ~16 us and ~20
+        // system calls per wait (each attachment reads `/proc/sys/fs/epoll/max_user_watches`).
+        // As a WaitSet's interval would: the run's nodes are listed when one wait lasted a
+        // liveness period (listing them every period whatever the traffic cost ring-64
+        // eight times its wall time: 65 nodes each scanning 66 every 200 ms).
+        let mut terminate = false;
+        let mut coordinator_died = false;
+        let started = Instant::now();
+        if self.node.wait(Duration::ZERO).is_err() {
+            // A termination request (SIGTERM or SIGINT) arrived while this node computed.
+            terminate = true;
+        } else {
+            let wait = timeout
+                .min(self.options.liveness_period)
+                .max(Duration::from_micros(1));
+            match self
+                .predictions
+                .listener
+                .timed_wait(|a| coordinator_died |= a.id == EVENT_NOTIFIER_DEAD, wait)
+            {
+                Ok(_) => {}
+                Err(ListenerWaitError::InterruptSignal) => terminate = true,
+                Err(e) => return Err(ProtocolError::ipc("node wait", e)),
+            }
+        }
+        let reap = started.elapsed() >= self.options.liveness_period;
 
         let mut failure = None;
-        let mut reap = false;
-        let mut coordinator_died = false;
         let mut controls = Vec::new();
         let mut newest: Option<ReceivedPrediction> = None;
-        let result = waitset
-            .wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&tick) {
-                        reap = true;
+        // Control messages: their own notifications are never waited on; consume them.
+        match self.control_in.consume_notifications() {
+            Ok(dead) => coordinator_died |= dead,
+            Err(e) => {
+                failure.get_or_insert(e);
+            }
+        }
+        loop {
+            match self.control_in.receive() {
+                Ok(Some(sample)) => match ControlToNode::decode(sample.payload()) {
+                    Ok(msg) => controls.push(msg),
+                    Err(e) => {
+                        failure.get_or_insert(e);
                     }
-                    if id.has_event_from(&control_guard) {
-                        match self.control_in.consume_notifications() {
-                            Ok(dead) => coordinator_died |= dead,
-                            Err(e) => {
-                                failure.get_or_insert(e);
-                            }
-                        }
-                        loop {
-                            match self.control_in.receive() {
-                                Ok(Some(sample)) => match ControlToNode::decode(sample.payload()) {
-                                    Ok(msg) => controls.push(msg),
-                                    Err(e) => {
-                                        failure.get_or_insert(e);
-                                    }
-                                },
-                                Ok(None) => break,
-                                Err(e) => {
-                                    failure.get_or_insert(e);
-                                    break;
-                                }
-                            }
-                        }
-                    }
-                    if id.has_event_from(&prediction_guard) {
-                        match self.predictions.consume_notifications() {
-                            Ok(dead) => coordinator_died |= dead,
-                            Err(e) => {
-                                failure.get_or_insert(e);
-                            }
-                        }
-                        loop {
-                            // Release the older one before receiving the next.
-                            let older = newest.take();
-                            match self.predictions.receive() {
-                                Ok(Some(sample)) => {
-                                    if older.is_some() {
-                                        debug!(subsystem = %self.subsystem, "superseded prediction dropped");
-                                    }
-                                    drop(older);
-                                    newest = Some(ReceivedPrediction { sample });
-                                }
-                                Ok(None) => {
-                                    newest = older;
-                                    break;
-                                }
-                                Err(e) => {
-                                    newest = older;
-                                    failure.get_or_insert(e);
-                                    break;
-                                }
-                            }
-                        }
-                    }
-                    CallbackProgression::Continue
                 },
-                timeout,
-            )
-            .map_err(|e| ProtocolError::ipc("node wait", e))?;
-        drop(tick);
-        drop(prediction_guard);
-        drop(control_guard);
-        drop(waitset);
+                Ok(None) => break,
+                Err(e) => {
+                    failure.get_or_insert(e);
+                    break;
+                }
+            }
+        }
+        loop {
+            // Release the older one before receiving the next.
+            let older = newest.take();
+            match self.predictions.receive() {
+                Ok(Some(sample)) => {
+                    if older.is_some() {
+                        debug!(subsystem = %self.subsystem, "superseded prediction dropped");
+                    }
+                    drop(older);
+                    newest = Some(ReceivedPrediction { sample });
+                }
+                Ok(None) => {
+                    newest = older;
+                    break;
+                }
+                Err(e) => {
+                    newest = older;
+                    failure.get_or_insert(e);
+                    break;
+                }
+            }
+        }
 
         for msg in controls {
             if let ControlToNode::Setup(setup) = &msg {
@@ -1604,10 +1617,7 @@ impl NodeLink {
             warn!(subsystem = %self.subsystem, "coordinator died");
             self.pending.push_back(NodeEvent::CoordinatorDied);
         }
-        if matches!(
-            result,
-            WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest
-        ) {
+        if terminate {
             self.pending.push_back(NodeEvent::TerminationRequested);
         }
         Ok(())

@@ -27,8 +27,10 @@ pub use node_to_coordinator::{
     ControlToCoordinator, Ready, Register, Response, ResponseHeader, SolveStatus, SolveSummary,
 };
 
-/// Version of this protocol; bump on any change of a header, a control message or a name.
-pub const PROTOCOL_VERSION: u32 = 4;
+/// Version of this protocol; bump on any change of a header, a control message, a name
+/// or of who is notified when (5: `Setup` also notifies the node's predictions event, the
+/// one event a node waits on).
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// The `kind` field of both hot-path headers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
