@@ -400,8 +400,10 @@ impl LocalProblem {
     /// The directional derivative of this subsystem's response at its last solution
     /// along the prediction tangents `(first, second)`: implicit differentiation of the
     /// local stationarity conditions, `H dtau = -(d grad / d predictions) . d`, with the
-    /// exact Hessian, then the tangents of positions and prices, all by dual-number
-    /// sweeps. Call after [`Self::respond`].
+    /// exact Hessian (at the solution, or at the point before the solve's last Newton step
+    /// where that step was negligible, see [`Self::serves_at_solution`]), then the
+    /// tangents of positions and prices, all by dual-number sweeps. Call after
+    /// [`Self::respond`].
     pub fn tangent(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Tangent> {
         self.check_sequences("tangent", first, second)?;
         let d_exo = self.exogenous_tangent(first, second);
@@ -472,21 +474,70 @@ impl LocalProblem {
     /// (formed if needed).
     fn output_jacobian(&mut self) -> crate::Result<&crate::ocp::ArmJacobian> {
         self.factorise();
-        let tau = &self.tau;
-        self.ocp
+        let mut cond = None;
+        let serves = self
+            .ocp
             .arm_jacobian()
-            .filter(|j| &j.at == tau)
-            .ok_or_else(|| {
-                crate::Error::NonFinite(format!("{}: no output Jacobian", self.subsystem))
-            })
+            .is_some_and(|j| self.serves_at_solution(&j.at, &mut cond));
+        self.ocp.arm_jacobian().filter(|_| serves).ok_or_else(|| {
+            crate::Error::NonFinite(format!("{}: no output Jacobian", self.subsystem))
+        })
     }
 
-    /// Forms (if needed) and factorises the exact local Hessian at the last solution,
-    /// recording its output derivatives on the way.
+    /// Whether the Hessian (and its output derivatives) formed at `at` serve as those of
+    /// the solution: `at` is the solution, or the point this round's solve left with its
+    /// last Newton step, and that step was so short against the Hessian's conditioning
+    /// that the derivatives it moved are far below what the tangents need. A solve
+    /// declares convergence with the exact Hessian of the point before that step (of at
+    /// most the step tolerance); the tangents' relative error from using it is about
+    /// `cond(H)` times the step's relative size, so it is kept only where that is at most
+    /// [`REUSE_ACROSS_LAST_STEP`]. Forming them again at the solution cost a 20 x 20
+    /// Hessian (~1 ms) after 10 of dual-arm's 16 local solves. `at` is cleared whenever
+    /// the predictions change.
+    fn serves_at_solution(&self, at: &[f64], cond: &mut Option<f64>) -> bool {
+        let tau = &self.tau;
+        if at.len() != tau.len() || tau.is_empty() {
+            return false;
+        }
+        if at == &tau[..] {
+            return true;
+        }
+        let scale = tau.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        let step = at
+            .iter()
+            .zip(tau)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()))
+            / scale;
+        if step > self.options.step_tolerance {
+            return false;
+        }
+        let cond = *cond.get_or_insert_with(|| {
+            let e = self.curvature.matrix.clone().symmetric_eigenvalues();
+            let (lo, hi) = e.iter().fold((f64::INFINITY, 0.0f64), |(l, h), v| {
+                (l.min(v.abs()), h.max(v.abs()))
+            });
+            if lo > 0.0 {
+                hi / lo
+            } else {
+                f64::INFINITY
+            }
+        });
+        cond * step <= REUSE_ACROSS_LAST_STEP
+    }
+
+    /// Forms (if needed) and factorises the exact local Hessian at the last solution (or
+    /// at the point of its last Newton step, see [`Self::serves_at_solution`]), recording
+    /// its output derivatives on the way.
     fn factorise(&mut self) {
         if self.factors.is_none() {
+            let mut cond = None;
+            let exact = self.serves_at_solution(&self.curvature.at, &mut cond)
+                && self
+                    .ocp
+                    .arm_jacobian()
+                    .is_some_and(|j| self.serves_at_solution(&j.at, &mut cond));
             let c = &mut self.curvature;
-            if !c.exact_at(&self.tau) || self.ocp.arm_jacobian().is_none_or(|j| j.at != self.tau) {
+            if !exact {
                 let mut obj = crate::solver::OcpObjective {
                     problem: &self.problem,
                     ocp: &mut self.ocp,
@@ -593,6 +644,15 @@ pub fn default_options(kind: LocalKind) -> SolverOptions {
 
 /// See [`default_options`].
 pub const QUASI_NEWTON_UPDATES: usize = 2;
+
+/// See [`LocalProblem::serves_at_solution`]: the largest `cond(H)` times the relative
+/// last step for which the Hessian of the point before that step stands for the one at
+/// the solution (about the relative error of the tangents it gives, which slows the
+/// outer Newton's contraction by about that factor). Measured: on dual-arm the products
+/// were 1e-9 to 4e-9 (same outer iterations, rounds and J on dual-arm and ring-2 ..
+/// ring-64); on dual-arm-paper every one was above 1e-8, and reusing those too took its
+/// `newton-krylov` run to another, inconsistent, stalled point.
+pub const REUSE_ACROSS_LAST_STEP: f64 = 1e-8;
 
 /// Exogenous inputs are exposed for tests that build local problems by hand.
 pub fn exogenous_of(local: &LocalProblem) -> &Exogenous {

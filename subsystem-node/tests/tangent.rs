@@ -278,7 +278,8 @@ fn warm_up_changes_no_answer() {
 /// The local solves' BFGS corrections of a reused Hessian save exact Hessians and change
 /// nothing of the answer: the same solution (to the solver's tolerance) as with an exact
 /// Hessian at every re-form, over a sequence of rounds with moving predictions, and the
-/// tangents after each still match (they use a Hessian exact at the solution).
+/// tangents after each still match (they use a Hessian exact at the solution, or at the
+/// point of its last short Newton step).
 #[test]
 fn quasi_newton_updates_save_hessians_not_accuracy() {
     let p = problem("dual-arm");
@@ -290,9 +291,11 @@ fn quasi_newton_updates_save_hessians_not_accuracy() {
     assert!(with_updates.quasi_newton_updates > 0);
     let mut a = LocalProblem::new(&p, Subsystem::Arm(0), kind, exact_only).unwrap();
     let mut b = LocalProblem::new(&p, Subsystem::Arm(0), kind, with_updates).unwrap();
-    for k in 0..4 {
-        // Predictions that move from round to round, as in a coordination.
-        let s = 1.0 + 0.02 * k as f64;
+    for k in 0..8 {
+        // Predictions that move from round to round, as in a coordination (by a tenth
+        // per round: with smaller moves the solves converge in so few steps that the
+        // exact Hessians of both variants are the final ones and the tangents').
+        let s = 1.0 + 0.1 * k as f64;
         let f: Vec<f64> = first.iter().map(|v| v * s).collect();
         let g: Vec<f64> = second.iter().map(|v| v * s).collect();
         let (ra, rb) = (a.respond(&f, &g).unwrap(), b.respond(&f, &g).unwrap());
@@ -318,4 +321,59 @@ fn quasi_newton_updates_save_hessians_not_accuracy() {
         b.hessians_formed()
     );
     assert!(b.hessians_formed() < a.hessians_formed());
+}
+
+/// A solve whose last Newton step was at most the step tolerance leaves the exact
+/// Hessian of the point before that step; the tangents use it (no new Hessian) only
+/// where `cond(H)` times that step is at most `REUSE_ACROSS_LAST_STEP`, and then agree
+/// with tangents from a Hessian formed at the solution itself. The ill-conditioned
+/// open-loop scenario never reuses one.
+#[test]
+fn tangents_reuse_the_last_steps_hessian_only_where_it_is_harmless() {
+    for (name, expect_reuse) in [("dual-arm", true), ("dual-arm-paper", false)] {
+        let p = problem(name);
+        let kind = LocalKind::ObjectAware;
+        let (first, second) = predictions(&p, Subsystem::Arm(0), kind);
+        let options = default_options(kind);
+        let mut a = LocalProblem::new(&p, Subsystem::Arm(0), kind, options).unwrap();
+        let mut reused = 0;
+        for k in 0..6 {
+            let s = 1.0 + 0.1 * k as f64;
+            let f: Vec<f64> = first.iter().map(|v| v * s).collect();
+            let g: Vec<f64> = second.iter().map(|v| v * s).collect();
+            a.respond(&f, &g).unwrap();
+            // The same state, allowed only a Hessian formed at its solution.
+            let mut b = a.clone();
+            b.options_mut().step_tolerance = 0.0;
+            let (ha, hb) = (a.hessians_formed(), b.hessians_formed());
+            let (ta, tb) = (a.tangent(&f, &g).unwrap(), b.tangent(&f, &g).unwrap());
+            if a.hessians_formed() == ha && b.hessians_formed() > hb {
+                reused += 1;
+                for (what, x, y) in [
+                    ("positions", &ta.positions, &tb.positions),
+                    ("prices", &ta.price, &tb.price),
+                    ("torques", &ta.torques, &tb.torques),
+                ] {
+                    let scale = y.iter().fold(1e-300f64, |m, v| m.max(v.abs()));
+                    let d = x
+                        .iter()
+                        .zip(y)
+                        .fold(0.0f64, |m, (u, v)| m.max((u - v).abs()));
+                    assert!(
+                        d <= 1e-6 * scale,
+                        "{name} round {k}: {what} tangents {:e} apart (relative)",
+                        d / scale
+                    );
+                }
+            } else {
+                assert_eq!(a.hessians_formed() - ha, b.hessians_formed() - hb);
+                assert_eq!(ta.price, tb.price, "{name} round {k}");
+            }
+        }
+        assert_eq!(
+            reused > 0,
+            expect_reuse,
+            "{name}: reused in {reused} of 6 rounds"
+        );
+    }
 }
