@@ -359,6 +359,49 @@ fn stale_responses_are_dropped_and_waiting_does_not_spin() {
     assert!(saw_hot_shutdown);
 }
 
+/// A node blocks on one listener, its predictions event, and `Setup` (sent on the
+/// control channel) wakes it there: with a liveness period and a deadline far longer
+/// than the test, the waiting node gets `Setup` at once, not at a tick or the deadline.
+#[test]
+fn setup_wakes_a_waiting_node_at_once() {
+    let run = RunId::fresh();
+    let _guard = RunGuard(run.clone());
+    let s = spec(arm(1));
+    let link = CoordinatorLink::create(&run, &[s], &CoordinatorOptions::default()).unwrap();
+    let node_run = run.clone();
+    let node = thread::spawn(move || {
+        let options = NodeOptions {
+            liveness_period: Duration::from_secs(60),
+            ..NodeOptions::default()
+        };
+        let mut node = NodeLink::open(
+            &node_run,
+            arm(1),
+            s.response.payload_len().unwrap(),
+            &options,
+        )
+        .unwrap();
+        let waited = Instant::now();
+        let event = node.wait(Instant::now() + Duration::from_secs(30)).unwrap();
+        (
+            event.map(|e| matches!(e, NodeEvent::Control(ControlToNode::Setup(_)))),
+            waited.elapsed(),
+        )
+    });
+    link.wait_registrations(Instant::now() + WAIT).unwrap();
+    // Let the node block in its wait first.
+    thread::sleep(Duration::from_millis(200));
+    let sent = Instant::now();
+    link.send_setup(arm(1), "", &[]).unwrap();
+    let (got_setup, waited) = node.join().unwrap();
+    assert_eq!(got_setup, Some(true));
+    assert!(
+        sent.elapsed() < Duration::from_secs(5),
+        "Setup reached the waiting node only after {:?} (it waited {waited:?})",
+        sent.elapsed()
+    );
+}
+
 /// Shared-memory objects of a run are owner-only, except iceoryx2's per-prefix
 /// management segment (which iceoryx2 creates world-readable by design).
 #[test]
