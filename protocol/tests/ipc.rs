@@ -284,12 +284,19 @@ fn thread_cpu() -> Duration {
     Duration::from_millis(ticks * 10) // USER_HZ = 100 on Linux
 }
 
-#[test]
-fn stale_responses_are_dropped_and_waiting_does_not_spin() {
+/// A fresh run with one arm's services (the guard removes its files; bind it before the
+/// link so that the link is dropped first).
+fn one_arm_run() -> (RunId, RunGuard, NodeSpec, CoordinatorLink) {
     let run = RunId::fresh();
-    let _guard = RunGuard(run.clone());
+    let guard = RunGuard(run.clone());
     let s = spec(arm(1));
     let link = CoordinatorLink::create(&run, &[s], &CoordinatorOptions::default()).unwrap();
+    (run, guard, s, link)
+}
+
+#[test]
+fn stale_responses_are_dropped_and_waiting_does_not_spin() {
+    let (run, _guard, s, link) = one_arm_run();
     let mut node = NodeLink::open(
         &run,
         arm(1),
@@ -364,10 +371,7 @@ fn stale_responses_are_dropped_and_waiting_does_not_spin() {
 /// than the test, the waiting node gets `Setup` at once, not at a tick or the deadline.
 #[test]
 fn setup_wakes_a_waiting_node_at_once() {
-    let run = RunId::fresh();
-    let _guard = RunGuard(run.clone());
-    let s = spec(arm(1));
-    let link = CoordinatorLink::create(&run, &[s], &CoordinatorOptions::default()).unwrap();
+    let (run, _guard, s, link) = one_arm_run();
     let node_run = run.clone();
     let node = thread::spawn(move || {
         let options = NodeOptions {
