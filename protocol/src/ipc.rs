@@ -176,18 +176,9 @@ where
         sample
             .send()
             .map_err(|e| ProtocolError::ipc(format!("send on {}", self.name), e))?;
-        self.notifier
-            .notify_with_custom_event_id(EVENT_SENT)
-            .map_err(|e| ProtocolError::ipc(format!("notify on {}", self.name), e))?;
-        Ok(())
+        self.wake()
     }
-}
 
-impl<T, H> Tx<T, H>
-where
-    T: Elem,
-    H: Hdr,
-{
     /// Notifies the event service without sending a sample (wakes the receiver).
     fn wake(&self) -> Result<(), ProtocolError> {
         self.notifier

@@ -98,6 +98,9 @@ pub struct LocalProblem {
     curvature: Curvature,
     /// LU factors of the local Hessian at the last solution (for tangents).
     factors: Option<nalgebra::LU<f64, nalgebra::Dyn, nalgebra::Dyn>>,
+    /// The torques `factors` and the recorded output Jacobians were accepted for (see
+    /// [`Self::factorise`]).
+    factored_at: Vec<f64>,
 }
 
 /// Directional derivative of a subsystem's response map (SPEC §7, `dF/dw`), at its last
@@ -167,6 +170,7 @@ impl LocalProblem {
             kbar,
             curvature: Curvature::default(),
             factors: None,
+            factored_at: Vec::new(),
         })
     }
 
@@ -474,12 +478,9 @@ impl LocalProblem {
     /// (formed if needed).
     fn output_jacobian(&mut self) -> crate::Result<&crate::ocp::ArmJacobian> {
         self.factorise();
-        let mut cond = None;
-        let serves = self
-            .ocp
-            .arm_jacobian()
-            .is_some_and(|j| self.serves_at_solution(&j.at, &mut cond));
-        self.ocp.arm_jacobian().filter(|_| serves).ok_or_else(|| {
+        // `factorise` decided for these torques whether the recorded Jacobians serve.
+        let current = self.factored_at == self.tau;
+        self.ocp.arm_jacobian().filter(|_| current).ok_or_else(|| {
             crate::Error::NonFinite(format!("{}: no output Jacobian", self.subsystem))
         })
     }
@@ -545,6 +546,7 @@ impl LocalProblem {
                 c.form(&mut obj, &self.tau);
             }
             self.factors = Some(c.matrix.clone().lu());
+            self.factored_at.clone_from(&self.tau);
         }
     }
 
