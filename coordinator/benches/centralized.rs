@@ -31,10 +31,7 @@ fn bench(c: &mut Criterion) {
                 b.iter(|| {
                     let kind = method.local_kind();
                     let mut t = InProcess::new(&p, kind, local_options(kind)).unwrap();
-                    let options = CoordinationOptions {
-                        method,
-                        ..CoordinationOptions::default()
-                    };
+                    let options = CoordinationOptions::for_method(method);
                     black_box(coordinate(&p, &mut t, &options).unwrap())
                 })
             },

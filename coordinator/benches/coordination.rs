@@ -223,10 +223,7 @@ struct Recorded {
 impl Recorded {
     fn new(p: &Problem, method: Method) -> Self {
         let kind = method.local_kind();
-        let options = CoordinationOptions {
-            method,
-            ..CoordinationOptions::default()
-        };
+        let options = CoordinationOptions::for_method(method);
         let mut recorder = Recorder {
             inner: InProcess::new(p, kind, local_options(kind)).unwrap(),
             rounds: Vec::new(),

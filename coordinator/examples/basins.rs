@@ -3,8 +3,8 @@
 //! `cargo run --release -p coordinator --example basins -- ring-64 0 1 2 3 5 8`.
 //!
 //! For each `k`, the centralised trust-region Newton runs `k` iterations from the
-//! initial guess, and the default coordination (in-process) starts from the torques it
-//! reached. Printed: where each run ends, its gap to the centralised optimum, and the
+//! initial guess, and the default coordination without its continuation (the plain path,
+//! in-process) starts from the torques it reached. Printed: where each run ends, its gap to the centralised optimum, and the
 //! largest torque difference from the optimum's, and the arms in another configuration
 //! (torques more than 10 N m apart), with the largest difference of their first link's
 //! angle over the horizon.
@@ -33,7 +33,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut options = default_options();
         options.max_iterations = k;
         let iterate = solve_centralized(&problem, None, &options)?;
-        let coordination = CoordinationOptions::default();
+        let coordination = CoordinationOptions {
+            continuation: None,
+            ..CoordinationOptions::default()
+        };
         let kind = coordination.method.local_kind();
         let mut transport =
             InProcess::new(&problem, kind, subsystem_node::local::default_options(kind))?;

@@ -4,7 +4,7 @@
 
 use clap::{Args, ValueEnum};
 
-use crate::coordination::{CoordinationOptions, Method};
+use crate::coordination::{Continuation, CoordinationOptions, Method};
 
 /// Coordination methods (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -56,6 +56,26 @@ pub struct CoordinationArgs {
     /// (the benchmark's floor).
     #[arg(long, hide = true)]
     pub coupled_start: bool,
+    /// Solve the plain problem from the first iteration, without the proximal
+    /// continuation. By default the object-aware methods first take up to eight outer
+    /// iterations on problems with every arm's objective extended by
+    /// weight/2 |tau_i - c_i|^2 (centred at the iteration before's answer, the weight
+    /// halved each time, ending early once every plain local problem is convex), so
+    /// that the hierarchical solve follows one path of minimisers, the one a centralised
+    /// solve follows, and reaches the same local minimum where the problem has several
+    /// (ring-40 .. ring-64).
+    #[arg(long)]
+    pub no_continuation: bool,
+    /// First proximal weight of the continuation (cost per (N m)^2); it should exceed the
+    /// largest negative curvature of the problem along the path (ring-64: 0.15).
+    #[arg(long, default_value_t = Continuation::default().first_weight)]
+    pub continuation_weight: f64,
+    /// Ratio of each proximal weight of the continuation to the one before.
+    #[arg(long, default_value_t = Continuation::default().factor)]
+    pub continuation_factor: f64,
+    /// Largest number of proximal stages (outer iterations) of the continuation.
+    #[arg(long, default_value_t = Continuation::default().stages)]
+    pub continuation_stages: u32,
 }
 
 impl CoordinationArgs {
@@ -82,7 +102,15 @@ impl CoordinationArgs {
             max_iterations: self.max_iterations,
             max_seconds: self.max_seconds,
             coupled_start: self.coupled_start,
-            ..CoordinationOptions::default()
+            continuation: method
+                .default_continuation()
+                .filter(|_| !self.no_continuation)
+                .map(|_| Continuation {
+                    first_weight: self.continuation_weight,
+                    factor: self.continuation_factor,
+                    stages: self.continuation_stages,
+                }),
+            ..CoordinationOptions::for_method(method)
         }
     }
 }

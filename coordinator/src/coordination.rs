@@ -18,7 +18,7 @@ use std::time::Instant;
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use subsystem_node::local::{LocalKind, Response, Subsystem};
+use subsystem_node::local::{LocalKind, Response, Stage, Subsystem};
 use subsystem_node::model::Problem;
 use subsystem_node::ocp::Ocp;
 use subsystem_node::solver::SolveStatus;
@@ -129,17 +129,81 @@ pub struct CoordinationOptions {
     /// make the exchanges settle at a fixed point at once).
     #[serde(default)]
     pub coupled_start: bool,
+    /// The proximal continuation (`None`: solve the plain problem from the start).
+    #[serde(default)]
+    pub continuation: Option<Continuation>,
+}
+
+/// The proximal continuation: the first `stages` outer iterations solve, each, the
+/// problem with every arm's local objective extended by `weight/2 |tau_i - c_i|^2`, `c_i`
+/// the arm's torques of the iteration before (the start's torques for the first), with
+/// the weights `first_weight * factor^k`, `k = 0 .. stages - 1`; then the plain problem
+/// to the run's tolerance. The term is separable over the arms, so the hierarchical
+/// fixed point of a stage is the centralised minimiser of the same proximal problem,
+/// which is unique where the weight exceeds the problem's negative curvature; taking
+/// the weight down slowly keeps the iterates on that path of minimisers instead of
+/// each level's own globalisation's path (ARCHITECTURE.md has what it measured). A
+/// stage whose local solves did not all converge is repeated. The stages end early,
+/// after a stage at whose answer every arm's local Hessian without the term has its
+/// smallest eigenvalue above the stage's weight: every plain local problem is then
+/// convex there by more than the term made it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Continuation {
+    /// Weight of the first stage (cost per (N m)^2).
+    pub first_weight: f64,
+    /// Ratio of each stage's weight to the one before, in (0, 1).
+    pub factor: f64,
+    /// Proximal stages (outer iterations) before the plain problem.
+    pub stages: u32,
+}
+
+impl Default for Continuation {
+    /// Measured (ARCHITECTURE.md): the first weight three times the largest negative
+    /// curvature met at the guess of any built-in scenario (0.15, ring-64), halved
+    /// each stage (a quarter each time was too fast on ring-40), at most eight stages.
+    fn default() -> Self {
+        Self {
+            first_weight: 0.5,
+            factor: 0.5,
+            stages: 8,
+        }
+    }
+}
+
+impl Continuation {
+    /// The weight of proximal stage `k` (from 0).
+    pub fn weight(&self, k: u32) -> f64 {
+        self.first_weight * self.factor.powi(k as i32)
+    }
 }
 
 impl Default for CoordinationOptions {
+    /// [`CoordinationOptions::for_method`] of the default method.
     fn default() -> Self {
+        Self::for_method(Method::default())
+    }
+}
+
+impl Method {
+    /// The continuation a method runs with unless told otherwise: the default one for the
+    /// methods with object-aware local problems; none for the price-only ones (their
+    /// local problems are stationary points, and `paper` reproduces the printed scheme).
+    pub fn default_continuation(&self) -> Option<Continuation> {
+        (self.local_kind() == LocalKind::ObjectAware).then(Continuation::default)
+    }
+}
+
+impl CoordinationOptions {
+    /// The default budgets and tolerances with `method` and its default continuation.
+    pub fn for_method(method: Method) -> Self {
         Self {
-            method: Method::default(),
+            method,
             tolerance: 1e-12,
             max_iterations: 500,
             max_seconds: 600.0,
             stall_iterations: 60,
             coupled_start: false,
+            continuation: method.default_continuation(),
         }
     }
 }
@@ -161,6 +225,17 @@ impl CoordinationOptions {
         }
         if !(self.max_seconds > 0.0) {
             return bad("max_seconds", "must be positive");
+        }
+        if let Some(c) = self.continuation {
+            if !(c.first_weight.is_finite() && c.first_weight > 0.0) {
+                return bad("continuation_weight", "must be a positive number");
+            }
+            if !(c.factor > 0.0 && c.factor < 1.0) {
+                return bad("continuation_factor", "must be in (0, 1)");
+            }
+            if c.stages == 0 || c.stages > 100 {
+                return bad("continuation_stages", "must be between 1 and 100");
+            }
         }
         match self.method {
             Method::Anderson { depth, omega } => {
@@ -234,6 +309,10 @@ pub struct IterationRecord {
     /// The round trips of this iteration alone, summed: its `inner_rounds` exchanges
     /// without the coordinator's work between them (s).
     pub round_seconds: f64,
+    /// The proximal weight of the continuation stage this iteration solved (0: the
+    /// plain problem, always so without continuation).
+    #[serde(default)]
+    pub proximal_weight: f64,
 }
 
 /// The outcome of a coordination run.
@@ -266,6 +345,27 @@ pub struct CoordinationResult {
     pub error_met_seconds: Option<f64>,
     /// Every round trip in order: what it asked and how long it took.
     pub round_times: Vec<RoundTime>,
+}
+
+impl CoordinationResult {
+    /// The first iteration (from 1, continuation stages included) that solved the plain
+    /// problem with `NSSE_z` and `NSSE_beta` at most `nsse`.
+    pub fn first_iteration_at(&self, nsse: f64) -> Option<usize> {
+        self.history
+            .iter()
+            .find(|h| {
+                h.proximal_weight == 0.0 && h.nsse_z <= nsse && h.nsse_beta.unwrap_or(0.0) <= nsse
+            })
+            .map(|h| h.iteration)
+    }
+
+    /// Outer iterations spent in proximal stages of the continuation.
+    pub fn continuation_iterations(&self) -> usize {
+        self.history
+            .iter()
+            .filter(|h| h.proximal_weight > 0.0)
+            .count()
+    }
 }
 
 /// One round trip to the subsystems.
@@ -404,6 +504,8 @@ struct RequestBuilder {
     /// The `w` of the last solve round: tangent and adjoint rounds linearise every
     /// subsystem at its last solution, so they are only valid there.
     solved_at: Vec<f64>,
+    /// The continuation stage every request carries.
+    stage: Stage,
 }
 
 impl RequestBuilder {
@@ -414,6 +516,7 @@ impl RequestBuilder {
             object_first: vec![0.0; layout.seq],
             object_second: vec![0.0; layout.seq],
             solved_at: Vec::new(),
+            stage: Stage::default(),
         }
     }
 
@@ -496,6 +599,7 @@ impl RequestBuilder {
                 kind,
                 first: &self.arm_first[a],
                 second: &self.arm_second[a],
+                stage: self.stage,
             })
             .collect();
         v.push(Request {
@@ -503,6 +607,7 @@ impl RequestBuilder {
             kind,
             first: &self.object_first,
             second: &self.object_second,
+            stage: self.stage,
         });
         v
     }
@@ -726,6 +831,12 @@ fn run_untimed(
         }
     }
     let mut builder = RequestBuilder::new(&layout);
+    if let Some(c) = options.continuation {
+        builder.stage = Stage {
+            index: 1,
+            weight: c.weight(0),
+        };
+    }
     let mut rounds = 0usize;
     let (guess, w, start_rounds) = match start {
         None => {
@@ -1026,6 +1137,7 @@ fn run_untimed(
             elapsed_seconds,
             // Filled in by `run` from the timed round trips.
             round_seconds: 0.0,
+            proximal_weight: builder.stage.weight,
         };
         tracing::info!(
             iteration,
@@ -1064,15 +1176,50 @@ fn run_untimed(
             reason = why;
             break;
         }
-        if nsse_z <= options.tolerance
+        let proximal = builder.stage.weight > 0.0;
+        if !proximal
+            && nsse_z <= options.tolerance
             && nsse_beta.unwrap_or(0.0) <= options.tolerance
             && step <= options.tolerance
+            && local_ok
         {
-            if local_ok {
-                status = CoordinationStatus::Converged;
-                reason = format!("NSSE and step at most {:e}", options.tolerance);
-                break;
-            }
+            status = CoordinationStatus::Converged;
+            reason = format!("NSSE and step at most {:e}", options.tolerance);
+            break;
+        }
+        if proximal && local_ok {
+            // The next stage: every arm centres its proximal term at its last solve's
+            // torques (this iteration's, or a trial point's of its line search within
+            // the step), and the map changes, so nothing measured on this one carries
+            // over but the predictions and the trust radius.
+            // Once every arm's plain local problem is convex at its answer by more than
+            // the stage's weight (without the term, its curvature would still be at
+            // least what the term gave it), the term has nothing left to guard: the
+            // plain problem follows at once. Measured: requiring only convexity (> 0)
+            // sent ring-40 to another minimum; half the weight made it crawl (79
+            // iterations).
+            let weight = builder.stage.weight;
+            let convex = responses[..na]
+                .iter()
+                .all(|r| r.min_curvature.is_some_and(|c| c > weight));
+            let c = options.continuation.unwrap_or_default();
+            let next = builder.stage.index; // stage k + 1 has weight(k)
+            builder.stage = Stage {
+                index: next + 1,
+                weight: if next < c.stages && !convex {
+                    c.weight(next)
+                } else {
+                    0.0
+                },
+            };
+            pending = None;
+            anderson = Anderson::new(anderson.depth);
+            last_residual = None;
+            first_residual = None;
+            best = f64::INFINITY;
+            best_at = iteration;
+            w = w_new;
+            continue;
         }
         let measure = error.max(step);
         if measure < best {
@@ -1103,7 +1250,9 @@ fn run_untimed(
         error_met_seconds: history
             .iter()
             .find(|r| {
-                r.nsse_z <= options.tolerance && r.nsse_beta.unwrap_or(0.0) <= options.tolerance
+                r.proximal_weight == 0.0
+                    && r.nsse_z <= options.tolerance
+                    && r.nsse_beta.unwrap_or(0.0) <= options.tolerance
             })
             .map(|r| r.elapsed_seconds),
         history,
@@ -1651,6 +1800,7 @@ fn vector_jacobian(
     layout: &Layout,
     transport: &mut dyn Transport,
     v: &[f64],
+    stage: Stage,
     rounds: &mut usize,
 ) -> Result<Vec<f64>> {
     if layout.kind != LocalKind::PriceOnly {
@@ -1674,6 +1824,7 @@ fn vector_jacobian(
             kind: RequestKind::Adjoint,
             first: &v[layout.z(a)],
             second: price(layout.beta(a)),
+            stage,
         })
         .collect();
     requests.push(Request {
@@ -1681,6 +1832,7 @@ fn vector_jacobian(
         kind: RequestKind::Adjoint,
         first: &v[layout.r()],
         second: price(layout.sigma()),
+        stage,
     });
     let responses = exchange(transport, layout, &requests, rounds)?;
     // Arm a's first input is r^, its second K_a sigma^; the object's first is
@@ -1725,7 +1877,7 @@ fn gradient_step(
     builder.check_solved_at(w)?;
     let start_rounds = *rounds;
     let s2e: Vec<f64> = e.iter().zip(scale).map(|(v, s)| v * s * s).collect();
-    let ft = vector_jacobian(problem, layout, transport, &s2e, rounds)?;
+    let ft = vector_jacobian(problem, layout, transport, &s2e, builder.stage, rounds)?;
     let g: Vec<f64> = ft.iter().zip(&s2e).map(|(a, b)| a - b).collect();
     let jg = jacobian_vector(problem, layout, builder, transport, &g, rounds)?;
     let pg: Vec<f64> = jg.iter().zip(&g).map(|(a, b)| a - b).collect();
@@ -1983,7 +2135,15 @@ mod tests {
             let mut ranges = layout.position_ranges();
             ranges.extend(layout.price_ranges());
             let (v, d) = (random(&ranges), random(&ranges));
-            let jtv = vector_jacobian(&problem, &layout, &mut transport, &v, &mut rounds).unwrap();
+            let jtv = vector_jacobian(
+                &problem,
+                &layout,
+                &mut transport,
+                &v,
+                builder.stage,
+                &mut rounds,
+            )
+            .unwrap();
             let jd = jacobian_vector(
                 &problem,
                 &layout,

@@ -298,6 +298,7 @@ impl Iceoryx2Transport {
             positions: data[..seq].to_vec(),
             price: data[seq..2 * seq].to_vec(),
             torques,
+            min_curvature: (!h.min_curvature.is_nan()).then_some(h.min_curvature),
             cost: h.local_cost,
             // Not on the wire; the coordination loop does not use it.
             objective: h.local_cost,
@@ -331,6 +332,9 @@ impl Transport for Iceoryx2Transport {
             }
         }
         let seq = 2 * self.samples;
+        if let Some(r) = requests.first() {
+            self.link.set_stage(r.stage.index, r.stage.weight);
+        }
         for (r, id) in requests.iter().zip(&ids) {
             if r.first.len() != seq || r.second.len() != seq {
                 return Err(transport_error(

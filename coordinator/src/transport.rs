@@ -3,7 +3,7 @@
 //! runs the subsystems' local problems itself (on scoped threads); the iceoryx2
 //! transport lives in the coordinator binary.
 
-use subsystem_node::local::{LocalKind, LocalProblem, Response, Subsystem};
+use subsystem_node::local::{LocalKind, LocalProblem, Response, Stage, Subsystem};
 use subsystem_node::model::Problem;
 use subsystem_node::solver::SolverOptions;
 
@@ -51,6 +51,8 @@ pub struct Request<'a> {
     pub first: &'a [f64],
     /// Second sequence (`bs_i`, `beta^_oi` or `sum_j beta^_j`).
     pub second: &'a [f64],
+    /// The continuation stage (stage 0, weight 0, without continuation).
+    pub stage: Stage,
 }
 
 /// A round trip to the subsystems.
@@ -207,6 +209,10 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
         source: e,
     };
     match r.kind {
+        RequestKind::Solve | RequestKind::Simulate => local.enter_stage(r.stage).map_err(err)?,
+        RequestKind::Tangent | RequestKind::Adjoint => local.check_stage(r.stage).map_err(err)?,
+    }
+    match r.kind {
         RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
         RequestKind::Simulate => local.simulate(r.first, r.second).map_err(err),
         RequestKind::Tangent | RequestKind::Adjoint => {
@@ -220,6 +226,7 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
                 positions: t.positions,
                 price: t.price,
                 torques: t.torques,
+                min_curvature: None,
                 cost: 0.0,
                 objective: 0.0,
                 report: subsystem_node::solver::SolveReport {

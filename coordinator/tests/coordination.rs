@@ -33,11 +33,14 @@ fn agrees_with_centralized(
     name: &str,
     method: Method,
 ) -> coordinator::coordination::CoordinationResult {
+    agrees_with(name, CoordinationOptions::for_method(method))
+}
+
+fn agrees_with(
+    name: &str,
+    options: CoordinationOptions,
+) -> coordinator::coordination::CoordinationResult {
     let (p, central) = setup(name);
-    let options = CoordinationOptions {
-        method,
-        ..CoordinationOptions::default()
-    };
     let kind = options.method.local_kind();
     let mut t = InProcess::new(&p, kind, local_options(kind)).unwrap();
     let r = coordinate(&p, &mut t, &options).unwrap();
@@ -59,19 +62,25 @@ fn agrees_with_centralized(
 }
 
 /// The paper's "few iterations" (issue #7): at most 6 outer iterations to NSSE 1e-6 and
-/// 10 to the full stopping test.
+/// 10 to the full stopping test (`to_nsse` instead of 6 where the continuation's stages
+/// cost more, as measured and reported in the README).
 fn in_few_iterations(name: &str, r: &coordinator::coordination::CoordinationResult) {
-    let first = r
-        .history
-        .iter()
-        .position(|h| h.nsse_z.max(h.nsse_beta.unwrap_or(0.0)) <= 1e-6)
-        .map(|i| i + 1);
+    in_few_iterations_to(name, r, 6)
+}
+
+fn in_few_iterations_to(
+    name: &str,
+    r: &coordinator::coordination::CoordinationResult,
+    to_nsse: usize,
+) {
+    // Counted from the first iteration, continuation stages included.
+    let first = r.first_iteration_at(1e-6);
     eprintln!(
         "{name}: NSSE 1e-6 at iteration {first:?}, {} in all",
         r.iterations
     );
     assert!(
-        first.is_some_and(|i| i <= 6),
+        first.is_some_and(|i| i <= to_nsse),
         "{name}: NSSE 1e-6 at {first:?}"
     );
     assert!(r.iterations <= 10, "{name}: {} iterations", r.iterations);
@@ -95,10 +104,20 @@ fn default_agrees_with_centralized_on_dual_arm() {
     in_few_iterations("dual-arm", &r);
 }
 
+/// ring-4: the default's four proximal stages cost one iteration to NSSE 1e-6 (7, the
+/// full test at 10); without the continuation the paper's 6 are met (6 and 8).
 #[test]
 fn default_agrees_with_centralized_on_ring_4() {
     let r = agrees_with_centralized("ring-4", Method::default());
-    in_few_iterations("ring-4", &r);
+    in_few_iterations_to("ring-4", &r, 7);
+    let r = agrees_with(
+        "ring-4",
+        CoordinationOptions {
+            continuation: None,
+            ..CoordinationOptions::default()
+        },
+    );
+    in_few_iterations("ring-4 without the continuation", &r);
 }
 
 #[test]
@@ -128,6 +147,20 @@ fn default_agrees_with_centralized_on_ring_8() {
     agrees_with_centralized("ring-8", Method::default());
 }
 
+/// `ring-40` has several strict local minima near the guess, and without the
+/// continuation the hierarchical path reaches another one than the centralised solve
+/// (J 1399.45 against 1405.00 when measured, ARCHITECTURE.md): the default's proximal
+/// stages take it to the centralised one.
+#[test]
+fn continuation_reaches_the_centralized_minimum_on_ring_40() {
+    let r = agrees_with_centralized("ring-40", Method::default());
+    let stages = r.continuation_iterations();
+    eprintln!("ring-40: {stages} proximal stages");
+    assert!(stages > 0, "no continuation stage ran");
+    assert!(r.history[..stages].iter().all(|h| h.proximal_weight > 0.0));
+    assert!(r.history[stages..].iter().all(|h| h.proximal_weight == 0.0));
+}
+
 /// At the centralised optimum, with the coupled model's interactions and prices as
 /// predictions, every local problem stays where it is and reports its predictions back.
 #[test]
@@ -140,6 +173,8 @@ fn optimum_is_a_fixed_point_for_every_local_kind() {
             omega: None,
         },
         max_iterations: 1,
+        // One round of the plain problem.
+        continuation: None,
         ..CoordinationOptions::default()
     };
     let mut t = InProcess::new(
@@ -213,7 +248,7 @@ fn paper_scheme_is_consistent_but_not_optimal() {
     // point; the printed P^T e rule heads there too, slowly (next test).
     let options = CoordinationOptions {
         method: Method::Paper { omega: Some(1.0) },
-        ..CoordinationOptions::default()
+        ..CoordinationOptions::for_method(Method::Paper { omega: Some(1.0) })
     };
     let mut t = InProcess::new(
         &p_paper,
@@ -243,6 +278,8 @@ fn diverging_baseline_is_reported_as_diverged_without_nan() {
     let p = Problem::new(&builtin("ring-4").unwrap());
     let options = CoordinationOptions {
         method: Method::Relaxation { omega: Some(1.0) },
+        // The undamped baseline as such.
+        continuation: None,
         ..CoordinationOptions::default()
     };
     let mut t = InProcess::new(
@@ -288,7 +325,7 @@ fn transposed_gradient_rules_descend_and_report_honestly() {
         let options = CoordinationOptions {
             method,
             max_iterations: 12,
-            ..CoordinationOptions::default()
+            ..CoordinationOptions::for_method(method)
         };
         let mut t = InProcess::new(
             &p,

@@ -41,7 +41,8 @@ pub struct Row {
     status: String,
     outer_iterations: usize,
     inner_rounds: usize,
-    /// First iteration with NSSE_z and NSSE_beta at most 1e-6.
+    /// First iteration (counted from the first, continuation stages included) of the
+    /// plain problem with NSSE_z and NSSE_beta at most 1e-6.
     iterations_to_1e6: Option<usize>,
     cost: f64,
     relative_gap: f64,
@@ -49,27 +50,38 @@ pub struct Row {
     wall_seconds: f64,
 }
 
-/// The methods compared, in table order.
-pub fn methods() -> Vec<Method> {
+/// The methods compared, in table order, each with whether it runs without the
+/// continuation (`--no-continuation`; price-only methods never have one).
+pub fn methods() -> Vec<(Method, bool)> {
     vec![
-        Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
-        Method::NewtonKrylov { krylov: 40 },
-        Method::Relaxation { omega: None },
-        Method::Newton { krylov: 40 },
-        Method::Gradient,
-        Method::Paper { omega: None },
-        Method::Paper { omega: Some(1.0) },
+        (
+            Method::Anderson {
+                depth: 10,
+                omega: None,
+            },
+            false,
+        ),
+        (Method::NewtonKrylov { krylov: 40 }, false),
+        (Method::NewtonKrylov { krylov: 40 }, true),
+        (Method::Relaxation { omega: None }, false),
+        (Method::Newton { krylov: 40 }, false),
+        (Method::Gradient, false),
+        (Method::Paper { omega: None }, false),
+        (Method::Paper { omega: Some(1.0) }, false),
     ]
 }
 
-/// A method's row label: its name, with `--omega` where that changes the update.
-fn label(method: &Method) -> String {
-    match method {
+/// A method's row label: its name, with `--omega` where that changes the update and
+/// `--no-continuation` where that is asked.
+fn label(method: &Method, plain: bool) -> String {
+    let name = match method {
         Method::Paper { omega: Some(w) } => format!("paper --omega {w}"),
         m => m.name().into(),
+    };
+    if plain {
+        format!("{name} --no-continuation")
+    } else {
+        name
     }
 }
 
@@ -92,22 +104,25 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
             max_torque_difference: 0.0,
             wall_seconds: central.seconds,
         });
-        for method in methods() {
+        for (method, plain) in methods() {
             let kind = method.local_kind();
             let mut transport = InProcess::new(&problem, kind, local_options(kind))?;
-            let options = CoordinationOptions {
+            let mut options = CoordinationOptions {
                 method,
                 max_iterations: args.max_iterations,
                 max_seconds: args.max_seconds,
-                ..CoordinationOptions::default()
+                ..CoordinationOptions::for_method(method)
             };
+            if plain {
+                options.continuation = None;
+            }
             let r = match coordinate(&problem, &mut transport, &options) {
                 Ok(r) => r,
                 Err(e) => {
                     // A method that cannot run on a scenario is a row, not the end of the table.
                     rows.push(Row {
                         scenario: scenario.name.clone(),
-                        method: label(&method),
+                        method: label(&method, plain),
                         status: format!("error: {e}"),
                         outer_iterations: 0,
                         inner_rounds: 0,
@@ -128,18 +143,14 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
                 .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             rows.push(Row {
                 scenario: scenario.name.clone(),
-                method: label(&method),
+                method: label(&method, plain),
                 status: serde_json::to_value(r.status)?
                     .as_str()
                     .unwrap_or("")
                     .to_string(),
                 outer_iterations: r.iterations,
                 inner_rounds: r.rounds,
-                iterations_to_1e6: r
-                    .history
-                    .iter()
-                    .find(|h| h.nsse_z <= 1e-6 && h.nsse_beta.unwrap_or(0.0) <= 1e-6)
-                    .map(|h| h.iteration),
+                iterations_to_1e6: r.first_iteration_at(1e-6),
                 cost: r.cost.total(),
                 relative_gap: gap,
                 max_torque_difference: dtau,
@@ -149,7 +160,7 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
                 eprintln!(
                     "compare: {} {} done ({:?}, {} iterations)",
                     scenario.name,
-                    label(&method),
+                    label(&method, plain),
                     r.status,
                     r.iterations
                 );

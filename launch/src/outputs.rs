@@ -174,7 +174,7 @@ fn trajectory_csv(problem: &Problem, t: &Trajectory, ff: &[Vec<[f64; 2]>]) -> St
 
 /// The header of `history.csv`.
 pub const HISTORY_HEADER: &str =
-    "iteration,nsse_z,nsse_beta,step,cost,inner_rounds,slowest_local_seconds,seconds,elapsed_seconds,round_seconds";
+    "iteration,nsse_z,nsse_beta,step,cost,inner_rounds,slowest_local_seconds,seconds,elapsed_seconds,round_seconds,proximal_weight";
 
 fn history_csv(history: &[IterationRecord]) -> String {
     let mut out = String::from(HISTORY_HEADER);
@@ -198,6 +198,8 @@ fn history_csv(history: &[IterationRecord]) -> String {
         num(&mut out, r.elapsed_seconds);
         out.push(',');
         num(&mut out, r.round_seconds);
+        out.push(',');
+        num(&mut out, r.proximal_weight);
         out.push('\n');
     }
     out

@@ -12,6 +12,18 @@ pub fn print(r: &RunResult, files: &[PathBuf]) {
         "status          {} after {} iterations ({} rounds): {}",
         r.status, r.iterations, r.rounds, r.reason
     );
+    let stages: Vec<f64> = r
+        .history
+        .iter()
+        .map(|h| h.proximal_weight)
+        .filter(|w| *w > 0.0)
+        .collect();
+    if let (Some(first), Some(last)) = (stages.first(), stages.last()) {
+        println!(
+            "continuation    {} proximal stages (weights {first} .. {last}), then the plain problem",
+            stages.len()
+        );
+    }
     if let Some(last) = r.history.last() {
         println!(
             "last figures    NSSE_z {:.3e}, NSSE_beta {}, step {:.3e}",

@@ -108,6 +108,7 @@ impl Link {
             status: SolveStatus::Converged,
             gradient_norm: 3e-11,
             solve_seconds: 2e-3,
+            min_curvature: None,
         }
     }
 
@@ -122,6 +123,8 @@ impl Link {
             subsystem: self.subsystem,
             shape: self.prediction,
             data: &self.staging,
+            stage: 0,
+            proximal_weight: 0.0,
         });
         self.request_header = msg.header().unwrap();
         self.request_sample.copy_from_slice(msg.payload());

@@ -26,8 +26,10 @@ pub struct PredictionHeader {
     pub n_sequences: u32,
     /// Two-vectors per sequence.
     pub samples: u32,
-    /// Zero; makes the padding explicit.
-    pub reserved: u32,
+    /// Continuation stage (0 without continuation; see [`Prediction::stage`]).
+    pub stage: u32,
+    /// Proximal weight of the stage (0: none).
+    pub proximal_weight: f64,
 }
 
 /// The predictions for one subsystem and round (borrowing its payload).
@@ -43,6 +45,12 @@ pub struct Prediction<'a> {
     pub shape: Shape,
     /// `2 * n_sequences * samples` values.
     pub data: &'a [f64],
+    /// The continuation stage: an arm that receives a new stage with a solve (or a start
+    /// exchange) adds `proximal_weight/2 |tau - tau_now|^2` to its local objective,
+    /// centred at its torques then; 0 (weight 0) without continuation.
+    pub stage: u32,
+    /// The stage's proximal weight (finite, at least 0).
+    pub proximal_weight: f64,
 }
 
 /// A decoded coordinator -> node hot-path message.
@@ -90,7 +98,8 @@ impl<'a> ToNode<'a> {
                     subsystem: p.subsystem.code(),
                     n_sequences: p.shape.n_sequences,
                     samples: p.shape.samples,
-                    reserved: 0,
+                    stage: p.stage,
+                    proximal_weight: p.proximal_weight,
                 }
             }
             ToNode::Shutdown {
@@ -130,7 +139,7 @@ impl<'a> ToNode<'a> {
 }
 
 /// Decodes a received prediction or tangent; checks version, kind, nonce, subsystem, round,
-/// shape and payload length (a `Shutdown` skips the shape checks). Never panics.
+/// shape, payload length and proximal weight (a `Shutdown` skips the shape checks). Never panics.
 pub fn decode<'a>(
     header: &PredictionHeader,
     payload: &'a [f64],
@@ -169,6 +178,13 @@ pub fn decode<'a>(
         is_predict,
     )?;
     let subsystem = SubsystemId::from_code(header.subsystem);
+    if is_predict && !(header.proximal_weight.is_finite() && header.proximal_weight >= 0.0) {
+        return Err(ProtocolError::InvalidProximalWeight {
+            subsystem,
+            stage: header.stage,
+            weight: header.proximal_weight,
+        });
+    }
     Ok(if is_predict {
         let p = Prediction {
             nonce: header.nonce,
@@ -176,6 +192,8 @@ pub fn decode<'a>(
             subsystem,
             shape,
             data: payload,
+            stage: header.stage,
+            proximal_weight: header.proximal_weight,
         };
         match kind {
             Some(MessageKind::Tangent) => ToNode::Tangent(p),

@@ -102,6 +102,17 @@ pub enum ProtocolError {
         got_samples: u32,
     },
 
+    /// A prediction's proximal weight (continuation stage) is negative or not finite.
+    #[error("{subsystem}: invalid proximal weight {weight} in stage {stage}")]
+    InvalidProximalWeight {
+        /// The receiver.
+        subsystem: SubsystemId,
+        /// The header's stage.
+        stage: u32,
+        /// The header's weight.
+        weight: f64,
+    },
+
     /// The payload length is not `2 * n_sequences * samples` (or that product overflows).
     #[error("payload length mismatch: header promises {expected} f64 values, payload has {got}")]
     PayloadLength {

@@ -677,6 +677,9 @@ pub struct CoordinatorLink {
     /// The pid each subsystem registered with (liveness is checked per process, so a
     /// replacement of a dead node is not mistaken for it).
     pids: std::cell::RefCell<Vec<Option<u32>>>,
+    /// The continuation stage and proximal weight every prediction carries (see
+    /// [`CoordinatorLink::set_stage`]).
+    stage: std::cell::Cell<(u32, f64)>,
     // Dropped last: ports before the node that owns them.
     node: Node<Svc>,
 }
@@ -729,6 +732,7 @@ impl CoordinatorLink {
             nonce,
             options: *options,
             pids: std::cell::RefCell::new(vec![None; ports.len()]),
+            stage: std::cell::Cell::new((0, 0.0)),
             ports,
             node,
         })
@@ -1055,6 +1059,12 @@ impl CoordinatorLink {
         self.send_shaped(ToNode::Simulate, subsystem, round, data)
     }
 
+    /// Sets the continuation stage and its proximal weight that every later prediction,
+    /// tangent, adjoint and start exchange carries (stage 0, weight 0 until then).
+    pub fn set_stage(&self, stage: u32, proximal_weight: f64) {
+        self.stage.set((stage, proximal_weight));
+    }
+
     fn send_shaped<'a>(
         &self,
         kind: fn(Prediction<'a>) -> ToNode<'a>,
@@ -1063,12 +1073,15 @@ impl CoordinatorLink {
         data: &'a [f64],
     ) -> Result<(), ProtocolError> {
         let p = self.port(subsystem)?;
+        let (stage, proximal_weight) = self.stage.get();
         let msg = kind(Prediction {
             nonce: self.nonce,
             round,
             subsystem,
             shape: p.spec.prediction,
             data,
+            stage,
+            proximal_weight,
         });
         p.predictions.send(msg.header()?, msg.payload())
     }

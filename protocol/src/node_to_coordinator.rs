@@ -38,6 +38,9 @@ pub struct ResponseHeader {
     pub gradient_norm: f64,
     /// Wall-clock time of the local solve.
     pub solve_seconds: f64,
+    /// In a continuation stage, the smallest eigenvalue of an arm's local Hessian
+    /// without the proximal term at its answer; NaN when there is none.
+    pub min_curvature: f64,
 }
 
 /// How a local solve ended (wire codes; the solver's own status maps onto these).
@@ -88,6 +91,8 @@ pub struct SolveSummary {
     pub gradient_norm: f64,
     /// Wall-clock seconds.
     pub solve_seconds: f64,
+    /// See [`ResponseHeader::min_curvature`] (`None` travels as NaN).
+    pub min_curvature: Option<f64>,
 }
 
 /// One subsystem's answer for one round (borrowing its payload).
@@ -126,6 +131,7 @@ impl<'a> Response<'a> {
             status: self.summary.status.code(),
             gradient_norm: self.summary.gradient_norm,
             solve_seconds: self.summary.solve_seconds,
+            min_curvature: self.summary.min_curvature.unwrap_or(f64::NAN),
         })
     }
 }
@@ -171,6 +177,7 @@ pub fn decode<'a>(
             status: SolveStatus::from_code(header.status)?,
             gradient_norm: header.gradient_norm,
             solve_seconds: header.solve_seconds,
+            min_curvature: (!header.min_curvature.is_nan()).then_some(header.min_curvature),
         },
         data: payload,
     })

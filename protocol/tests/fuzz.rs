@@ -58,7 +58,7 @@ proptest! {
         samples in prop_oneof![Just(4u32), any::<u32>()],
         len in 0usize..40,
     ) {
-        let h = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, reserved: 0 };
+        let h = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, stage: 0, proximal_weight: 0.0 };
         let payload = vec![0.0; len];
         match coordinator_to_node::decode(&h, &payload, &expected()) {
             Ok(_) => {
@@ -86,6 +86,7 @@ proptest! {
         let h = ResponseHeader {
             protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples,
             reserved: 0, local_cost: cost, iterations: 1, status, gradient_norm: 0.0, solve_seconds: 0.0,
+            min_curvature: f64::NAN,
         };
         let payload = vec![0.0; len];
         match node_to_coordinator::decode(&h, &payload, &expected()) {
@@ -162,19 +163,19 @@ proptest! {
         version in any::<u32>(), kind in any::<u32>(), nonce in any::<u64>(),
         round in any::<u64>(), subsystem in any::<u32>(), n_sequences in any::<u32>(),
         samples in any::<u32>(), reserved in any::<u32>(), status in any::<u32>(),
-        len in 0usize..64, at_least in any::<bool>(),
+        len in 0usize..64, at_least in any::<bool>(), weight in any::<f64>(),
     ) {
         let payload = vec![f64::NAN; len];
         let expected = Expected {
             round: if at_least { RoundRule::AtLeast(round / 2) } else { RoundRule::Exactly(3) },
             ..expected()
         };
-        let p = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, reserved };
+        let p = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, stage: reserved, proximal_weight: weight };
         let _ = coordinator_to_node::decode(&p, &payload, &expected);
         let r = ResponseHeader {
             protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples,
             reserved, local_cost: f64::NAN, iterations: reserved, status,
-            gradient_norm: f64::INFINITY, solve_seconds: -1.0,
+            gradient_norm: f64::INFINITY, solve_seconds: -1.0, min_curvature: weight,
         };
         let _ = node_to_coordinator::decode(&r, &payload, &expected);
     }

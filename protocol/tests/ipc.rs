@@ -82,6 +82,7 @@ fn node_main(run: RunId, subsystem: SubsystemId) -> Result<u64, ProtocolError> {
                     status: SolveStatus::Converged,
                     gradient_norm: 1e-9,
                     solve_seconds: 1e-3,
+                    min_curvature: None,
                 };
                 link.send_response(round, spec.response, summary, &out)?;
                 answered += 1;
@@ -317,6 +318,7 @@ fn stale_responses_are_dropped_and_waiting_does_not_spin() {
         status: SolveStatus::Stalled,
         gradient_norm: 0.0,
         solve_seconds: 0.0,
+        min_curvature: None,
     };
     let data = vec![0.0; s.response.payload_len().unwrap()];
     node.send_response(0, s.response, summary, &data).unwrap(); // stale for round 1

@@ -94,9 +94,12 @@ fn prediction_round_trip_and_rejections() {
         subsystem: arm(2),
         shape,
         data: &data,
+        stage: 3,
+        proximal_weight: 0.125,
     });
     let header = msg.header().unwrap();
     assert_eq!(header.kind, MessageKind::Predict.code());
+    assert_eq!((header.stage, header.proximal_weight), (3, 0.125));
     let exp = expected(arm(2), RoundRule::Exactly(5), shape);
     assert_eq!(
         coordinator_to_node::decode(&header, &data, &exp).unwrap(),
@@ -131,6 +134,17 @@ fn prediction_round_trip_and_rejections() {
         bad(h, &data, &exp),
         ProtocolError::UnexpectedKind { kind: 3, .. }
     ));
+    // A continuation weight that no proximal term can have.
+    for weight in [-1.0, f64::NAN, f64::INFINITY] {
+        let h = protocol::PredictionHeader {
+            proximal_weight: weight,
+            ..header
+        };
+        assert!(matches!(
+            bad(h, &data, &exp),
+            ProtocolError::InvalidProximalWeight { stage: 3, .. }
+        ));
+    }
     let h = protocol::PredictionHeader { kind: 77, ..header };
     assert!(matches!(
         bad(h, &data, &exp),
@@ -218,6 +232,8 @@ fn prediction_round_trip_and_rejections() {
         subsystem: arm(2),
         shape,
         data: &data[..3],
+        stage: 0,
+        proximal_weight: 0.0,
     });
     assert_eq!(
         wrong.header().unwrap_err(),
@@ -261,6 +277,7 @@ fn summary() -> SolveSummary {
         status: SolveStatus::MaxIterations,
         gradient_norm: 1e-4,
         solve_seconds: 0.25,
+        min_curvature: None,
     }
 }
 
@@ -281,6 +298,19 @@ fn response_round_trip_and_rejections() {
     assert_eq!(
         node_to_coordinator::decode(&header, &data, &exp).unwrap(),
         msg
+    );
+    // The plain local curvature of a continuation stage travels (NaN when none).
+    assert!(header.min_curvature.is_nan());
+    let curved = Response {
+        summary: SolveSummary {
+            min_curvature: Some(-0.0125),
+            ..summary()
+        },
+        ..msg
+    };
+    assert_eq!(
+        node_to_coordinator::decode(&curved.header().unwrap(), &data, &exp).unwrap(),
+        curved
     );
 
     let bad = |h: protocol::ResponseHeader, payload: &[f64]| {
@@ -490,6 +520,8 @@ fn tangent_and_adjoint_round_trips_keep_their_kinds() {
             subsystem: arm(1),
             shape,
             data: &data,
+            stage: 0,
+            proximal_weight: 0.0,
         };
         let msg = if kind == MessageKind::Tangent {
             ToNode::Tangent(p)

@@ -30,6 +30,10 @@ pub enum Error {
         /// Actual length.
         got: usize,
     },
+    /// A request of the proximal continuation out of order: a derivative asked at another
+    /// stage than the last solve's, or one stage announced with two weights.
+    #[error("continuation stage: {0}")]
+    Stage(String),
     /// An input holds NaN or an infinite number.
     #[error("non-finite number in {0}")]
     NonFinite(String),

@@ -58,6 +58,11 @@ pub struct Response {
     pub price: Vec<f64>,
     /// An arm's feed-forward torques (`2N`); empty for the object.
     pub torques: Vec<f64>,
+    /// In a proximal stage of the continuation, the smallest eigenvalue of an arm's
+    /// local Hessian without the proximal term at its answer (see
+    /// [`LocalProblem::enter_stage`]); `None` otherwise.
+    #[serde(default)]
+    pub min_curvature: Option<f64>,
     /// Local cost without price terms: `J_i` (arm, object-aware: `J_i` only) or `J_o`.
     pub cost: f64,
     /// The local objective including price terms (and the copy's `J_o^(i)`).
@@ -81,6 +86,18 @@ pub fn stiffness_without(problem: &Problem, skip: Option<usize>) -> [[f64; 2]; 2
     k
 }
 
+/// A stage of the proximal continuation (the coordinator's `--continuation`): every arm's
+/// local objective carries `weight/2 |tau - centre|^2`, centred at the arm's torques
+/// when the stage began. Stage 0 with weight 0 is the plain problem, where every run
+/// without continuation stays; a stage ends when the coordinator sends the next index.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Stage {
+    /// Increasing over a run.
+    pub index: u32,
+    /// The proximal weight (0: none).
+    pub weight: f64,
+}
+
 /// Local state of one subsystem across rounds: its problem, workspace and warm start.
 #[derive(Debug, Clone)]
 pub struct LocalProblem {
@@ -101,6 +118,8 @@ pub struct LocalProblem {
     /// The torques `factors` and the recorded output Jacobians were accepted for (see
     /// [`Self::factorise`]).
     factored_at: Vec<f64>,
+    /// The continuation stage of the last solve.
+    stage: Stage,
 }
 
 /// Directional derivative of a subsystem's response map (SPEC §7, `dF/dw`), at its last
@@ -171,6 +190,7 @@ impl LocalProblem {
             curvature: Curvature::default(),
             factors: None,
             factored_at: Vec::new(),
+            stage: Stage::default(),
         })
     }
 
@@ -232,6 +252,77 @@ impl LocalProblem {
         Ok(())
     }
 
+    /// The continuation stage of the last solve.
+    pub fn stage(&self) -> Stage {
+        self.stage
+    }
+
+    /// Enters `stage` before a solve (or a simulation) if it is a new one: the arm's
+    /// proximal term is then centred at its current torques, the last solve's answer
+    /// (see [`Self::set_proximal`]). The same stage again changes nothing; the same index
+    /// with another weight, or an index lower than the current one, is an error.
+    pub fn enter_stage(&mut self, stage: Stage) -> crate::Result<()> {
+        if stage == self.stage {
+            return Ok(());
+        }
+        if stage.index <= self.stage.index || !(stage.weight.is_finite() && stage.weight >= 0.0) {
+            return Err(crate::Error::Stage(format!(
+                "{}: stage {} (weight {:e}) after stage {} (weight {:e})",
+                self.subsystem, stage.index, stage.weight, self.stage.index, self.stage.weight
+            )));
+        }
+        self.set_proximal((stage.weight > 0.0).then_some(stage.weight))?;
+        self.stage = stage;
+        Ok(())
+    }
+
+    /// In a proximal stage, the smallest eigenvalue of the arm's local Hessian without the
+    /// proximal term at the last solve's answer (whether the plain local problem is
+    /// convex there: what the continuation guards against); `None` outside a proximal
+    /// stage, for the object, and where the solve left no Hessian exact at its answer.
+    fn plain_min_curvature(&self) -> Option<f64> {
+        let weight = self.ocp.proximal()?.weight;
+        let mut cond = None;
+        (self.serves_at_solution(&self.curvature.at, &mut cond))
+            .then(|| self.curvature.matrix.clone().symmetric_eigenvalues().min() - weight)
+    }
+
+    /// Checks that a derivative round asks about the stage of the last solve.
+    pub fn check_stage(&self, stage: Stage) -> crate::Result<()> {
+        if stage == self.stage {
+            Ok(())
+        } else {
+            Err(crate::Error::Stage(format!(
+                "{}: a derivative at stage {} but the last solve was at stage {}",
+                self.subsystem, stage.index, self.stage.index
+            )))
+        }
+    }
+
+    /// Adds the proximal term `weight/2 |tau - tau_now|^2` to an arm's local objective,
+    /// centred at its current torques (or removes it: `None`); the object has no
+    /// decisions and ignores it. The kept Hessian stays the next solve's first model,
+    /// shifted by the change of weight (exact), but is no longer exact at any point.
+    pub fn set_proximal(&mut self, weight: Option<f64>) -> crate::Result<()> {
+        if self.tau.is_empty() {
+            return Ok(());
+        }
+        let old = self.ocp.proximal().map_or(0.0, |p| p.weight);
+        self.ocp
+            .set_proximal(weight.map(|weight| crate::ocp::Proximal {
+                weight,
+                centre: self.tau.clone(),
+            }))?;
+        let shift = weight.unwrap_or(0.0) - old;
+        let m = &mut self.curvature.matrix;
+        for i in 0..m.nrows().min(m.ncols()) {
+            m[(i, i)] += shift;
+        }
+        self.curvature.at.clear();
+        self.factors = None;
+        Ok(())
+    }
+
     /// The solver options.
     pub fn options_mut(&mut self) -> &mut SolverOptions {
         &mut self.options
@@ -254,7 +345,9 @@ impl LocalProblem {
             &self.options,
             &mut self.curvature,
         );
-        Ok(self.report(report))
+        let mut response = self.report(report);
+        response.min_curvature = self.plain_min_curvature();
+        Ok(response)
     }
 
     /// What [`Self::respond`] reports, with the torques held where they are (no solve):
@@ -332,6 +425,7 @@ impl LocalProblem {
                 positions: sweep.object_positions().to_vec(),
                 price: sweep.anchor_sensitivity().iter().map(|v| -v).collect(),
                 torques: Vec::new(),
+                min_curvature: None,
                 cost: cost.object,
                 objective: cost.total(),
                 report,
@@ -340,6 +434,7 @@ impl LocalProblem {
                 positions: sweep.arm_positions(0).to_vec(),
                 price: sweep.input_sensitivity(0).iter().map(|v| -v).collect(),
                 torques: self.tau.clone(),
+                min_curvature: None,
                 cost: cost.arms,
                 objective: cost.total(),
                 report,

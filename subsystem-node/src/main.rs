@@ -23,7 +23,7 @@ use protocol::{
     ControlToNode, ProtocolError, RoundRule, RunId, Setup, Shape, SolveStatus as WireStatus,
     SolveSummary, SubsystemId, ToNode,
 };
-use subsystem_node::local::{LocalProblem, Response, Subsystem};
+use subsystem_node::local::{LocalProblem, Response, Stage, Subsystem};
 use subsystem_node::model::Problem;
 use subsystem_node::scenario::parse_scenario;
 use subsystem_node::solver::SolveStatus;
@@ -217,7 +217,13 @@ impl Worker {
     }
 
     /// Solves round `round` and fills `self.payload`; returns the summary.
-    fn solve(&mut self, data: &[f64], hold: bool) -> Result<SolveSummary, subsystem_node::Error> {
+    fn solve(
+        &mut self,
+        data: &[f64],
+        stage: Stage,
+        hold: bool,
+    ) -> Result<SolveSummary, subsystem_node::Error> {
+        self.local.enter_stage(stage)?;
         if self.trivial {
             self.payload.fill(0.0);
             return Ok(SolveSummary {
@@ -226,6 +232,7 @@ impl Worker {
                 status: WireStatus::Converged,
                 gradient_norm: 0.0,
                 solve_seconds: 0.0,
+                min_curvature: None,
             });
         }
         let seq = 2 * self.samples;
@@ -244,8 +251,10 @@ impl Worker {
     fn derivative(
         &mut self,
         data: &[f64],
+        stage: Stage,
         ask: Ask,
     ) -> Result<SolveSummary, subsystem_node::Error> {
+        self.local.check_stage(stage)?;
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
         let t = if ask == Ask::Tangent {
@@ -260,6 +269,7 @@ impl Worker {
             status: WireStatus::Converged,
             gradient_norm: 0.0,
             solve_seconds: 0.0,
+            min_curvature: None,
         })
     }
 
@@ -310,6 +320,7 @@ fn summary(r: &Response) -> SolveSummary {
         },
         gradient_norm: r.report.gradient_norm,
         solve_seconds: r.report.seconds,
+        min_curvature: r.min_curvature,
     }
 }
 
@@ -403,10 +414,14 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
             }
             _ => {}
         }
+        let stage = Stage {
+            index: prediction.stage,
+            weight: prediction.proximal_weight,
+        };
         let answer = match ask {
-            Ask::Solve => worker.solve(prediction.data, false),
-            Ask::Simulate => worker.solve(prediction.data, true),
-            Ask::Tangent | Ask::Adjoint => worker.derivative(prediction.data, ask),
+            Ask::Solve => worker.solve(prediction.data, stage, false),
+            Ask::Simulate => worker.solve(prediction.data, stage, true),
+            Ask::Tangent | Ask::Adjoint => worker.derivative(prediction.data, stage, ask),
         };
         match answer {
             Ok(summary) => {
@@ -447,6 +462,7 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
                     status: WireStatus::Failed,
                     gradient_norm: f64::NAN,
                     solve_seconds: 0.0,
+                    min_curvature: None,
                 };
                 if let Err(send) =
                     link.send_response(round, worker.response, failed, &worker.payload)

@@ -45,6 +45,23 @@ pub struct Ocp {
     /// Derivatives of cluster arm 0's outputs with respect to the torques, recorded by
     /// every [`Self::hessian`] when enabled (see [`Self::record_arm_jacobian`]).
     arm_jacobian: Option<ArmJacobian>,
+    /// The proximal term of the objective, if any (see [`Proximal`]).
+    proximal: Option<Proximal>,
+    /// The objective's gradient (the sweep's plus the proximal term's) of the last
+    /// [`Self::gradient`], where there is a proximal term.
+    objective_gradient: Vec<f64>,
+}
+
+/// A proximal term `weight/2 |tau - centre|^2` added to a cluster's objective: a stage of
+/// the proximal continuation (the coordinator's `--continuation`). It depends on the
+/// torques alone, so it changes the gradient and the Hessian's diagonal but none of the
+/// sweep's outputs (trajectories, sensitivities, prices, the model cost).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Proximal {
+    /// `weight` (> 0).
+    pub weight: f64,
+    /// `centre`, one number per decision.
+    pub centre: Vec<f64>,
 }
 
 /// `d p_e / d tau` and `d (dL/dz) / d tau` of cluster arm 0 (each `2 samples x n`, column
@@ -94,6 +111,55 @@ impl Ocp {
             tangent_inputs: Default::default(),
             evaluations: 0,
             arm_jacobian: None,
+            proximal: None,
+            objective_gradient: Vec::new(),
+        }
+    }
+
+    /// Sets (or removes) the proximal term of the objective; its centre must have one
+    /// number per decision.
+    pub fn set_proximal(&mut self, proximal: Option<Proximal>) -> crate::Result<()> {
+        if let Some(p) = &proximal {
+            if p.centre.len() != self.decisions() {
+                return Err(crate::Error::Dimension {
+                    what: "proximal centre".into(),
+                    expected: self.decisions(),
+                    got: p.centre.len(),
+                });
+            }
+            if !(p.weight.is_finite() && p.weight > 0.0) || p.centre.iter().any(|v| !v.is_finite())
+            {
+                return Err(crate::Error::NonFinite("proximal term".into()));
+            }
+        }
+        self.proximal = proximal;
+        Ok(())
+    }
+
+    /// The proximal term, if any.
+    pub fn proximal(&self) -> Option<&Proximal> {
+        self.proximal.as_ref()
+    }
+
+    /// The proximal term's value at `tau` (0 without one).
+    pub fn proximal_value(&self, tau: &[f64]) -> f64 {
+        self.proximal.as_ref().map_or(0.0, |p| {
+            0.5 * p.weight
+                * tau
+                    .iter()
+                    .zip(&p.centre)
+                    .map(|(x, c)| (x - c) * (x - c))
+                    .sum::<f64>()
+        })
+    }
+
+    /// The objective's gradient at the last [`Self::gradient`]: the sweep's gradient of
+    /// the model cost plus the proximal term's.
+    pub fn objective_gradient(&self) -> &[f64] {
+        if self.proximal.is_some() {
+            &self.objective_gradient
+        } else {
+            self.sweep.gradient()
         }
     }
 
@@ -175,6 +241,16 @@ impl Ocp {
         let inputs = Self::inputs(&self.exogenous, tau);
         let cost = self.sweep.forward(&inputs);
         self.sweep.reverse(&inputs);
+        if let Some(p) = &self.proximal {
+            self.objective_gradient.clear();
+            self.objective_gradient.extend(
+                self.sweep
+                    .gradient()
+                    .iter()
+                    .zip(tau.iter().zip(&p.centre))
+                    .map(|(g, (x, c))| g + p.weight * (x - c)),
+            );
+        }
         cost
     }
 
@@ -216,7 +292,8 @@ impl Ocp {
         sweep
     }
 
-    /// The exact Hessian of the objective at `tau`, into `out` (resized if needed).
+    /// The exact Hessian of the objective (with its proximal term) at `tau`, into `out`
+    /// (resized if needed).
     pub fn hessian(&mut self, problem: &Problem, tau: &[f64], out: &mut DMatrix<f64>) {
         let n = tau.len();
         self.hessian_columns(problem, tau, 0..n, out);
@@ -224,6 +301,15 @@ impl Ocp {
             j.at.extend_from_slice(tau);
         }
         symmetrise(out);
+        self.add_proximal_curvature(out);
+    }
+
+    fn add_proximal_curvature(&self, out: &mut DMatrix<f64>) {
+        if let Some(p) = &self.proximal {
+            for i in 0..out.nrows() {
+                out[(i, i)] += p.weight;
+            }
+        }
     }
 
     /// The exact Hessian at `tau` with its columns computed by two threads, each with
@@ -258,6 +344,7 @@ impl Ocp {
         }
         self.evaluations += other.evaluations;
         symmetrise(out);
+        self.add_proximal_curvature(out);
     }
 
     /// Columns `cols` of the exact Hessian at `tau` into `out` (resized to `n x n` if

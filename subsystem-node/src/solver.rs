@@ -209,10 +209,10 @@ pub struct OcpObjective<'a> {
 
 impl Objective for OcpObjective<'_> {
     fn value_gradient(&mut self, x: &[f64]) -> f64 {
-        self.ocp.gradient(x).total()
+        self.ocp.gradient(x).total() + self.ocp.proximal_value(x)
     }
     fn last_gradient(&self) -> &[f64] {
-        self.ocp.sweep().gradient()
+        self.ocp.objective_gradient()
     }
     fn hessian(&mut self, x: &[f64], h: &mut DMatrix<f64>) {
         self.ocp.hessian(self.problem, x, h);
@@ -226,6 +226,11 @@ impl Objective for OcpObjective<'_> {
             .directional(self.problem, x, v, &crate::ocp::Exogenous::default());
         for (o, g) in out.iter_mut().zip(sweep.gradient()) {
             *o = g.d[0];
+        }
+        if let Some(p) = self.ocp.proximal() {
+            for (o, vi) in out.iter_mut().zip(v) {
+                *o += p.weight * vi;
+            }
         }
     }
 }

@@ -5,7 +5,7 @@
 mod common;
 
 use common::{problem, Rng};
-use subsystem_node::local::{default_options, LocalKind, LocalProblem, Subsystem};
+use subsystem_node::local::{default_options, LocalKind, LocalProblem, Stage, Subsystem};
 use subsystem_node::model::Problem;
 use subsystem_node::ocp::Ocp;
 use subsystem_node::sweep::Cluster;
@@ -85,13 +85,26 @@ fn predictions(p: &Problem, subsystem: Subsystem, kind: LocalKind) -> (Vec<f64>,
     }
 }
 
-fn check(name: &str, subsystem: Subsystem, kind: LocalKind, seed: u64) {
+fn check(name: &str, subsystem: Subsystem, kind: LocalKind, seed: u64) -> Vec<f64> {
+    check_in(name, subsystem, kind, seed, Stage::default())
+}
+
+/// As [`check`], in a continuation stage (the proximal term centred at the initial
+/// guess); returns the torque tangent.
+fn check_in(
+    name: &str,
+    subsystem: Subsystem,
+    kind: LocalKind,
+    seed: u64,
+    stage: Stage,
+) -> Vec<f64> {
     let p = problem(name);
     let mut rng = Rng(seed);
     let (first, second) = predictions(&p, subsystem, kind);
     let mut options = default_options(kind);
     options.step_tolerance = 1e-13;
     let mut local = LocalProblem::new(&p, subsystem, kind, options).unwrap();
+    local.enter_stage(stage).unwrap();
     local.respond(&first, &second).unwrap();
     let d1: Vec<f64> = first.iter().map(|_| 1e-3 * rng.sym()).collect();
     let d2: Vec<f64> = second
@@ -135,12 +148,39 @@ fn check(name: &str, subsystem: Subsystem, kind: LocalKind, seed: u64) {
             "{name} {subsystem} {kind:?} tangent of {what}: relative error {err:e}"
         );
     }
+    t.torques
 }
 
 #[test]
 fn object_aware_arm_tangent_matches_fd() {
     check("ring-4", Subsystem::Arm(1), LocalKind::ObjectAware, 3);
     check("dual-arm", Subsystem::Arm(0), LocalKind::ObjectAware, 4);
+}
+
+/// In a stage of the continuation the local solve minimises `L + w/2 |tau - c|^2`: its
+/// tangent (with the Hessian's `w I`) still matches finite differences of re-solves in
+/// the same stage, and differs from the plain problem's.
+#[test]
+fn proximal_stage_tangent_matches_fd() {
+    let plain = check("ring-4", Subsystem::Arm(1), LocalKind::ObjectAware, 3);
+    let stage = Stage {
+        index: 1,
+        weight: 2.0,
+    };
+    let held = check_in(
+        "ring-4",
+        Subsystem::Arm(1),
+        LocalKind::ObjectAware,
+        3,
+        stage,
+    );
+    let scale = plain.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let apart = plain
+        .iter()
+        .zip(&held)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    eprintln!("torque tangents {scale:e} plain, {apart:e} apart with the proximal term");
+    assert!(apart > 0.1 * scale, "the proximal term changed nothing");
 }
 
 #[test]

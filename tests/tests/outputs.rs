@@ -470,6 +470,7 @@ fn compare_lists_every_method() {
         "centralized",
         "anderson",
         "newton-krylov",
+        "newton-krylov --no-continuation",
         "relaxation",
         "newton",
         "gradient",
