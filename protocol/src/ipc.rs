@@ -507,6 +507,11 @@ fn node_pid(view: &impl NodeView) -> u32 {
         .unwrap_or(0)
 }
 
+/// Whether a process with this pid exists on this host.
+fn process_alive(pid: u32) -> bool {
+    std::path::Path::new(&format!("/proc/{pid}")).exists()
+}
+
 /// Lists the run's iceoryx2 nodes and removes the stale resources of dead ones.
 fn scan_nodes(config: &Config) -> Scan {
     let mut scan = Scan::default();
@@ -519,6 +524,15 @@ fn scan_nodes(config: &Config) -> Scan {
                     .map(|d| d.name().as_str().to_owned())
                     .unwrap_or_default();
                 let pid = node_pid(&view);
+                // A node that another process is still creating is listed as dead while
+                // its process lives (seen when the 66 processes of ring-64 start at once:
+                // live arms of the same run, with and without their details written): not
+                // stale, so not removed. (A dead node whose pid was reused meanwhile waits
+                // for a later scan or `launch clean`.)
+                if pid != 0 && process_alive(pid) {
+                    debug!(pid, "iceoryx2 node still being created, skipped");
+                    return CallbackProgression::Continue;
+                }
                 warn!(node = %name, pid, "found dead iceoryx2 node, removing its stale resources");
                 if let Err(e) = view.try_remove_stale_resources() {
                     warn!(node = %name, error = ?e, "could not remove stale resources");
