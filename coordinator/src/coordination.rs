@@ -1146,6 +1146,7 @@ fn run_untimed(
             step,
             cost = record.cost,
             seconds = record.seconds,
+            proximal_weight = record.proximal_weight,
             "coordination iteration"
         );
         history.push(record);

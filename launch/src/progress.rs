@@ -69,6 +69,8 @@ pub struct Iteration {
     pub cost: f64,
     /// Wall time of the iteration (s).
     pub seconds: f64,
+    /// The proximal weight of its continuation stage (0: the plain problem).
+    pub proximal_weight: f64,
 }
 
 impl Iteration {
@@ -83,7 +85,11 @@ impl Iteration {
                 .unwrap_or_else(|| "-".into()),
             self.cost,
             self.seconds
-        )
+        ) + &if self.proximal_weight > 0.0 {
+            format!("  (proximal stage, weight {})", self.proximal_weight)
+        } else {
+            String::new()
+        }
     }
 
     /// Parses the fields of a formatted `coordination iteration` log line (tracing's
@@ -96,6 +102,7 @@ impl Iteration {
             nsse_beta: None,
             cost: f64::NAN,
             seconds: f64::NAN,
+            proximal_weight: 0.0,
         };
         let mut seen = 0;
         for token in line[at + MESSAGE.len()..].split_whitespace() {
@@ -121,6 +128,9 @@ impl Iteration {
                 "seconds" => {
                     it.seconds = value.parse().ok()?;
                     seen += 1;
+                }
+                "proximal_weight" => {
+                    it.proximal_weight = value.parse().unwrap_or(0.0);
                 }
                 _ => {}
             }
@@ -191,6 +201,7 @@ impl<S: Subscriber> Layer<S> for ProgressLayer {
                 nsse_beta: v.nsse_beta.filter(|b| !b.is_nan()),
                 cost,
                 seconds,
+                proximal_weight: v.proximal_weight.unwrap_or(0.0),
             });
         }
     }
@@ -204,6 +215,7 @@ struct Fields {
     nsse_beta: Option<f64>,
     cost: Option<f64>,
     seconds: Option<f64>,
+    proximal_weight: Option<f64>,
 }
 
 impl Visit for Fields {
@@ -213,6 +225,7 @@ impl Visit for Fields {
             "nsse_beta" => self.nsse_beta = Some(value),
             "cost" => self.cost = Some(value),
             "seconds" => self.seconds = Some(value),
+            "proximal_weight" => self.proximal_weight = Some(value),
             _ => {}
         }
     }
@@ -244,6 +257,12 @@ mod tests {
     fn parses_a_coordinator_log_line() {
         let line = "2026-01-01T00:00:00.000000Z  INFO coordinator::coordination: coordination iteration iteration=7 nsse_z=1.5e-9 nsse_beta=NaN step=0.1 cost=124.5 seconds=0.031";
         let it = Iteration::parse_log_line(line).expect("parses");
+        assert_eq!(it.proximal_weight, 0.0);
+        assert!(!it.line().contains("proximal"));
+        let staged =
+            Iteration::parse_log_line(&format!("{line} proximal_weight=0.25")).expect("parses");
+        assert_eq!(staged.proximal_weight, 0.25);
+        assert!(staged.line().ends_with("(proximal stage, weight 0.25)"));
         assert_eq!(it.iteration, 7);
         assert_eq!(it.nsse_z, 1.5e-9);
         assert_eq!(it.nsse_beta, None);
