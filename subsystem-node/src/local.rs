@@ -282,9 +282,13 @@ impl LocalProblem {
     /// stage, for the object, and where the solve left no Hessian exact at its answer.
     fn plain_min_curvature(&self) -> Option<f64> {
         let weight = self.ocp.proximal()?.weight;
-        let mut cond = None;
-        (self.serves_at_solution(&self.curvature.at, &mut cond))
-            .then(|| self.curvature.matrix.clone().symmetric_eigenvalues().min() - weight)
+        if self.curvature.matrix.nrows() == 0 {
+            return None;
+        }
+        // One eigen-decomposition for both the reuse test's conditioning and the answer.
+        let e = self.curvature.matrix.clone().symmetric_eigenvalues();
+        let mut cond = Some(condition_number(&e));
+        (self.serves_at_solution(&self.curvature.at, &mut cond)).then(|| e.min() - weight)
     }
 
     /// Checks that a derivative round asks about the stage of the last solve.
@@ -608,15 +612,7 @@ impl LocalProblem {
             return false;
         }
         let cond = *cond.get_or_insert_with(|| {
-            let e = self.curvature.matrix.clone().symmetric_eigenvalues();
-            let (lo, hi) = e.iter().fold((f64::INFINITY, 0.0f64), |(l, h), v| {
-                (l.min(v.abs()), h.max(v.abs()))
-            });
-            if lo > 0.0 {
-                hi / lo
-            } else {
-                f64::INFINITY
-            }
+            condition_number(&self.curvature.matrix.clone().symmetric_eigenvalues())
         });
         cond * step <= REUSE_ACROSS_LAST_STEP
     }
@@ -722,6 +718,21 @@ impl LocalProblem {
             price: second,
             torques: Vec::new(),
         })
+    }
+}
+
+/// `max |lambda| / min |lambda|` of a symmetric matrix's eigenvalues (infinite when one
+/// is zero).
+fn condition_number(eigenvalues: &nalgebra::DVector<f64>) -> f64 {
+    let (lo, hi) = eigenvalues
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |(l, h), v| {
+            (l.min(v.abs()), h.max(v.abs()))
+        });
+    if lo > 0.0 {
+        hi / lo
+    } else {
+        f64::INFINITY
     }
 }
 
