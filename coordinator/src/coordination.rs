@@ -345,9 +345,68 @@ pub struct CoordinationResult {
     pub error_met_seconds: Option<f64>,
     /// Every round trip in order: what it asked and how long it took.
     pub round_times: Vec<RoundTime>,
+    /// The round trips up to the one whose responses met the error test (as
+    /// `error_met_seconds`), the start exchanges included, if one did.
+    pub error_met_rounds: Option<usize>,
+}
+
+/// Where a coordination's wall time went: its round trips, within them the slowest
+/// subsystem's own computation of each round, and the coordinator's own work between
+/// them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TimeSplit {
+    /// Round trips.
+    pub rounds: usize,
+    /// Their wall time, summed (s).
+    pub round_seconds: f64,
+    /// Summed over the rounds, the slowest subsystem's computation of each (solve,
+    /// tangent, adjoint or simulation, as the subsystem timed it; s).
+    pub local_seconds: f64,
+    /// The wall time outside the round trips: the coordinator's updates (s).
+    pub coordinator_seconds: f64,
+}
+
+impl TimeSplit {
+    /// The first `rounds` of `times`, within a wall time of `seconds`.
+    pub fn of(times: &[RoundTime], rounds: usize, seconds: f64) -> Self {
+        let times = &times[..rounds.min(times.len())];
+        let round_seconds: f64 = times.iter().map(|t| t.seconds).sum();
+        Self {
+            rounds: times.len(),
+            round_seconds,
+            local_seconds: times.iter().map(|t| t.local_seconds).sum(),
+            coordinator_seconds: (seconds - round_seconds).max(0.0),
+        }
+    }
+
+    /// The wall time with one core per process and an instant transport: the slowest
+    /// subsystem's computation of every round plus the coordinator's own work (s).
+    pub fn critical_path_seconds(&self) -> f64 {
+        self.local_seconds + self.coordinator_seconds
+    }
+
+    /// The round trips' wall time beyond the slowest subsystem's computation: transport,
+    /// wake-ups, the other subsystems' waits and a shared core's preemptions (s).
+    pub fn exchange_seconds(&self) -> f64 {
+        self.round_seconds - self.local_seconds
+    }
 }
 
 impl CoordinationResult {
+    /// The split of the whole coordination's wall time.
+    pub fn time_split(&self) -> TimeSplit {
+        TimeSplit::of(&self.round_times, self.round_times.len(), self.seconds)
+    }
+
+    /// The split of the wall time to the error test (`error_met_seconds`), if it was met.
+    pub fn error_met_split(&self) -> Option<TimeSplit> {
+        Some(TimeSplit::of(
+            &self.round_times,
+            self.error_met_rounds?,
+            self.error_met_seconds?,
+        ))
+    }
+
     /// The first iteration (from 1, continuation stages included) that solved the plain
     /// problem with `NSSE_z` and `NSSE_beta` at most `nsse`.
     pub fn first_iteration_at(&self, nsse: f64) -> Option<usize> {
@@ -375,6 +434,9 @@ pub struct RoundTime {
     pub kind: RequestKind,
     /// Wall time from sending the requests to the last response (s).
     pub seconds: f64,
+    /// The slowest subsystem's own computation for the round, as it timed it (s; 0 for a
+    /// round that failed).
+    pub local_seconds: f64,
 }
 
 /// Count and quantiles of round-trip times.
@@ -388,17 +450,17 @@ pub struct RoundStats {
     pub p90_seconds: f64,
     /// Sum (s).
     pub total_seconds: f64,
+    /// Sum over the rounds of the slowest subsystem's own computation (s).
+    #[serde(default)]
+    pub local_total_seconds: f64,
 }
 
 impl RoundStats {
     /// Statistics of the rounds `times` of which `kind` is `None` (all) or the given one;
     /// `None` when there are none.
     pub fn of(times: &[RoundTime], kind: Option<RequestKind>) -> Option<Self> {
-        let mut v: Vec<f64> = times
-            .iter()
-            .filter(|t| kind.is_none_or(|k| t.kind == k))
-            .map(|t| t.seconds)
-            .collect();
+        let chosen = || times.iter().filter(|t| kind.is_none_or(|k| t.kind == k));
+        let mut v: Vec<f64> = chosen().map(|t| t.seconds).collect();
         if v.is_empty() {
             return None;
         }
@@ -409,6 +471,7 @@ impl RoundStats {
             median_seconds: q(0.5),
             p90_seconds: q(0.9),
             total_seconds: v.iter().sum(),
+            local_total_seconds: chosen().map(|t| t.local_seconds).sum(),
         })
     }
 }
@@ -750,9 +813,13 @@ impl Transport for Timed<'_> {
     fn exchange(&mut self, round: u64, requests: &[Request<'_>]) -> Result<Vec<Response>> {
         let t = Instant::now();
         let out = self.inner.exchange(round, requests);
+        let seconds = t.elapsed().as_secs_f64();
         self.rounds.push(RoundTime {
             kind: requests.first().map(|r| r.kind).unwrap_or_default(),
-            seconds: t.elapsed().as_secs_f64(),
+            seconds,
+            local_seconds: out.as_ref().map_or(0.0, |responses| {
+                responses.iter().fold(0.0, |m, r| m.max(r.report.seconds))
+            }),
         });
         out
     }
@@ -862,6 +929,7 @@ fn run_untimed(
                         seconds: t0.elapsed().as_secs_f64(),
                         error_met_seconds: None,
                         round_times: Vec::new(),
+                        error_met_rounds: None,
                     });
                 }
             }
@@ -937,6 +1005,8 @@ fn run_untimed(
     let mut first_residual: Option<f64> = None;
     let mut radius = START_RADIUS;
     let mut stop: Option<String> = None;
+    // Per iteration, the round trips before its update (the start's included).
+    let mut rounds_at: Vec<usize> = Vec::new();
 
     for iteration in 1..=options.max_iterations {
         let ti = Instant::now();
@@ -998,6 +1068,7 @@ fn run_untimed(
             eb / bb.max(nb as f64 * 1e-12)
         });
         let elapsed_seconds = t0.elapsed().as_secs_f64();
+        rounds_at.push(rounds);
         // Update.
         let g: Vec<f64> = e.iter().map(|v| omega * v).collect();
         let w_new = match method {
@@ -1237,6 +1308,11 @@ fn run_untimed(
         w = w_new;
     }
     let (cost, trajectory) = coupled_trajectory(problem, &torques)?;
+    let error_met = history.iter().position(|r| {
+        r.proximal_weight == 0.0
+            && r.nsse_z <= options.tolerance
+            && r.nsse_beta.unwrap_or(0.0) <= options.tolerance
+    });
     Ok(CoordinationResult {
         method,
         status,
@@ -1248,14 +1324,8 @@ fn run_untimed(
         cost,
         trajectory,
         seconds: t0.elapsed().as_secs_f64(),
-        error_met_seconds: history
-            .iter()
-            .find(|r| {
-                r.proximal_weight == 0.0
-                    && r.nsse_z <= options.tolerance
-                    && r.nsse_beta.unwrap_or(0.0) <= options.tolerance
-            })
-            .map(|r| r.elapsed_seconds),
+        error_met_seconds: error_met.map(|k| history[k].elapsed_seconds),
+        error_met_rounds: error_met.and_then(|k| rounds_at.get(k).copied()),
         history,
         round_times: Vec::new(),
     })
@@ -2046,7 +2116,7 @@ mod tests {
     }
 
     #[test]
-    fn round_stats_count_and_quantiles() {
+    fn round_stats_and_time_split() {
         let times: Vec<RoundTime> = (1..=10)
             .map(|i| RoundTime {
                 kind: if i % 2 == 0 {
@@ -2055,16 +2125,27 @@ mod tests {
                     RequestKind::Solve
                 },
                 seconds: i as f64,
+                local_seconds: 0.5 * i as f64,
             })
             .collect();
+        let split = TimeSplit::of(&times, 4, 20.0);
+        assert_eq!(split.rounds, 4);
+        assert_eq!(split.round_seconds, 10.0);
+        assert_eq!(split.local_seconds, 5.0);
+        assert_eq!(split.coordinator_seconds, 10.0);
+        assert_eq!(split.critical_path_seconds(), 15.0);
+        assert_eq!(split.exchange_seconds(), 5.0);
+        assert_eq!(TimeSplit::of(&times, 99, 0.0).rounds, 10);
         let all = RoundStats::of(&times, None).unwrap();
         assert_eq!(all.count, 10);
         assert_eq!(all.total_seconds, 55.0);
+        assert_eq!(all.local_total_seconds, 27.5);
         // Nearest rank on 0-based positions: 0.5 * 9 = 4.5 -> 5 (value 6), 0.9 * 9 -> 8.
         assert_eq!((all.median_seconds, all.p90_seconds), (6.0, 9.0));
         let tangent = RoundStats::of(&times, Some(RequestKind::Tangent)).unwrap();
         assert_eq!(tangent.count, 5);
         assert_eq!(tangent.median_seconds, 6.0);
+        assert_eq!(tangent.local_total_seconds, 15.0);
         assert!(RoundStats::of(&times, Some(RequestKind::Adjoint)).is_none());
     }
     use crate::transport::InProcess;

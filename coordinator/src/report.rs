@@ -9,7 +9,7 @@ use subsystem_node::sweep::CostParts;
 use subsystem_node::trajectory::Trajectory;
 
 use crate::centralized::{CentralizedSolution, Conditioning};
-use crate::coordination::{CoordinationResult, IterationRecord, RoundStats};
+use crate::coordination::{CoordinationResult, IterationRecord, RoundStats, TimeSplit};
 use crate::transport::RequestKind;
 
 /// Above this torque difference (N m) from the centralised solution a result also
@@ -171,6 +171,12 @@ pub struct RunResult {
     /// Of that, the time to the first solve round whose `NSSE_z` and `NSSE_beta` met
     /// the tolerance, before the step test (s; `null` if none did).
     pub error_met_seconds: Option<f64>,
+    /// Where the coordination's wall time went: round trips, the slowest subsystem's
+    /// computation within them, the coordinator's own work (`null` for the centralised
+    /// solve alone).
+    pub time_split: Option<TimeSplit>,
+    /// The same up to `error_met_seconds` (`null` if the error test was not met).
+    pub error_met_split: Option<TimeSplit>,
 }
 
 fn per_arm(problem: &Problem, tau: &[f64]) -> Vec<Vec<[f64; 2]>> {
@@ -215,6 +221,8 @@ impl RunResult {
             wall_seconds: 0.0,
             coordination_seconds: 0.0,
             error_met_seconds: None,
+            time_split: None,
+            error_met_split: None,
         }
     }
 
@@ -268,6 +276,8 @@ impl RunResult {
         r.wall_seconds = c.seconds;
         r.coordination_seconds = c.seconds;
         r.error_met_seconds = c.error_met_seconds;
+        r.time_split = Some(c.time_split());
+        r.error_met_split = c.error_met_split();
         r
     }
 

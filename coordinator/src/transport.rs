@@ -216,6 +216,7 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
         RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
         RequestKind::Simulate => local.simulate(r.first, r.second).map_err(err),
         RequestKind::Tangent | RequestKind::Adjoint => {
+            let start = std::time::Instant::now();
             let t = if r.kind == RequestKind::Tangent {
                 local.tangent(r.first, r.second)
             } else {
@@ -237,7 +238,7 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
                     last_step: 0.0,
                     decrement: 0.0,
                     evaluations: 0,
-                    seconds: 0.0,
+                    seconds: start.elapsed().as_secs_f64(),
                 },
             })
         }

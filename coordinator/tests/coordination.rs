@@ -96,6 +96,39 @@ fn in_few_iterations_to(
         .round_times
         .iter()
         .all(|t| t.seconds > 0.0 && t.seconds.is_finite()));
+    // Every round's slowest subsystem timed its own computation, tangent rounds as
+    // well, within the round trip; the split adds up to the coordination's wall time.
+    assert!(r
+        .round_times
+        .iter()
+        .all(|t| t.local_seconds > 0.0 && t.local_seconds <= t.seconds));
+    let split = r.time_split();
+    assert_eq!(split.rounds, r.rounds, "{name}");
+    assert!(
+        (split.round_seconds + split.coordinator_seconds - r.seconds).abs() <= 1e-9,
+        "{name}: {split:?} against {} s",
+        r.seconds
+    );
+    assert!(split.local_seconds < split.round_seconds && split.critical_path_seconds() < r.seconds);
+    // Up to the error test: the rounds before the first plain iteration that met it.
+    let met = r.error_met_split().expect("the error test was met");
+    let k = r
+        .history
+        .iter()
+        .position(|h| {
+            h.proximal_weight == 0.0 && h.nsse_z <= 1e-12 && h.nsse_beta.unwrap_or(0.0) <= 1e-12
+        })
+        .expect("an iteration met the error test");
+    let before: usize = r.history[..k].iter().map(|h| h.inner_rounds).sum();
+    assert!(
+        (r.start_rounds + before..=r.start_rounds + before + 1).contains(&met.rounds),
+        "{name}: {} rounds to the error test, {before} in the iterations before",
+        met.rounds
+    );
+    assert!(
+        met.round_seconds <= split.round_seconds
+            && met.round_seconds < r.error_met_seconds.unwrap()
+    );
 }
 
 #[test]

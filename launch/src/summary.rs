@@ -77,6 +77,12 @@ pub fn print(r: &RunResult, files: &[PathBuf]) {
             .map(|t| format!(" (NSSE within the tolerance after {t:.3} s)"))
             .unwrap_or_default()
     );
+    if let Some(t) = &r.time_split {
+        println!(
+            "time split      {} round trips {:.3} s (the slowest subsystem's computation {:.3} s), the coordinator's own work {:.3} s",
+            t.rounds, t.round_seconds, t.local_seconds, t.coordinator_seconds
+        );
+    }
     println!("wall time       {:.3} s", r.wall_seconds);
     print_files(files);
 }

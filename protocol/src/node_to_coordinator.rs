@@ -36,7 +36,8 @@ pub struct ResponseHeader {
     pub status: u32,
     /// Norm of the local gradient at the returned solution.
     pub gradient_norm: f64,
-    /// Wall-clock time of the local solve.
+    /// Wall-clock time of the node's computation for the round: the local solve, the
+    /// tangent, the adjoint or the simulation.
     pub solve_seconds: f64,
     /// In a continuation stage, the smallest eigenvalue of an arm's local Hessian
     /// without the proximal term at its answer; NaN when there is none.

@@ -255,6 +255,7 @@ impl Worker {
         ask: Ask,
     ) -> Result<SolveSummary, subsystem_node::Error> {
         self.local.check_stage(stage)?;
+        let start = std::time::Instant::now();
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
         let t = if ask == Ask::Tangent {
@@ -268,7 +269,7 @@ impl Worker {
             iterations: 0,
             status: WireStatus::Converged,
             gradient_norm: 0.0,
-            solve_seconds: 0.0,
+            solve_seconds: start.elapsed().as_secs_f64(),
             min_curvature: None,
         })
     }

@@ -232,6 +232,41 @@ fn check_outputs(dir: &Path) -> Value {
         })
         .and_then(|h| h["elapsed_seconds"].as_f64());
     assert_eq!(r["error_met_seconds"].as_f64(), met);
+    // The split of the coordination's wall time: round trips, within them every round's
+    // slowest subsystem's computation (timed by the node, tangent rounds too), and the
+    // coordinator's own work.
+    let split = &r["time_split"];
+    let f = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    // Sums of the same terms in other orders.
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(b.abs());
+    assert_eq!(split["rounds"].as_u64(), r["rounds"].as_u64());
+    assert!(close(f(split, "round_seconds"), total("all")));
+    assert!(f(split, "local_seconds") > 0.0 && f(split, "local_seconds") < total("all"));
+    assert!(
+        (f(split, "round_seconds") + f(split, "coordinator_seconds")
+            - r["coordination_seconds"]
+                .as_f64()
+                .expect("coordination_seconds"))
+        .abs()
+            <= 1e-9
+    );
+    let local = |kind: &str| {
+        r["round_times"][kind]["local_total_seconds"]
+            .as_f64()
+            .unwrap_or(0.0)
+    };
+    assert!(local("solve") > 0.0);
+    if r["round_times"]["tangent"].is_object() {
+        assert!(
+            local("tangent") > 0.0,
+            "tangent rounds timed by the subsystems"
+        );
+    }
+    assert!(close(local("all"), f(split, "local_seconds")));
+    match met {
+        Some(t) => assert!(f(&r["error_met_split"], "round_seconds") < t),
+        None => assert!(r["error_met_split"].is_null()),
+    }
     r
 }
 
