@@ -362,6 +362,9 @@ pub struct TimeSplit {
     /// Summed over the rounds, the slowest subsystem's computation of each (solve,
     /// tangent, adjoint or simulation, as the subsystem timed it; s).
     pub local_seconds: f64,
+    /// Summed over the rounds, the largest CPU time of a subsystem's computation (s):
+    /// `local_seconds` less the waits for a core where processes outnumber cores.
+    pub local_cpu_seconds: f64,
     /// The wall time outside the round trips: the coordinator's updates (s).
     pub coordinator_seconds: f64,
 }
@@ -375,14 +378,16 @@ impl TimeSplit {
             rounds: times.len(),
             round_seconds,
             local_seconds: times.iter().map(|t| t.local_seconds).sum(),
+            local_cpu_seconds: times.iter().map(|t| t.local_cpu_seconds).sum(),
             coordinator_seconds: (seconds - round_seconds).max(0.0),
         }
     }
 
-    /// The wall time with one core per process and an instant transport: the slowest
-    /// subsystem's computation of every round plus the coordinator's own work (s).
+    /// The wall time with one core per process and an instant transport: the largest
+    /// CPU time of a subsystem's computation in every round plus the coordinator's own
+    /// work (s).
     pub fn critical_path_seconds(&self) -> f64 {
-        self.local_seconds + self.coordinator_seconds
+        self.local_cpu_seconds + self.coordinator_seconds
     }
 
     /// The round trips' wall time beyond the slowest subsystem's computation: transport,
@@ -437,6 +442,9 @@ pub struct RoundTime {
     /// The slowest subsystem's own computation for the round, as it timed it (s; 0 for a
     /// round that failed).
     pub local_seconds: f64,
+    /// The largest CPU time of a subsystem's computation for the round (its thread's:
+    /// without the time it waited for a core; s).
+    pub local_cpu_seconds: f64,
 }
 
 /// Count and quantiles of round-trip times.
@@ -819,6 +827,11 @@ impl Transport for Timed<'_> {
             seconds,
             local_seconds: out.as_ref().map_or(0.0, |responses| {
                 responses.iter().fold(0.0, |m, r| m.max(r.report.seconds))
+            }),
+            local_cpu_seconds: out.as_ref().map_or(0.0, |responses| {
+                responses
+                    .iter()
+                    .fold(0.0, |m, r| m.max(r.report.cpu_seconds))
             }),
         });
         out
@@ -2126,6 +2139,7 @@ mod tests {
                 },
                 seconds: i as f64,
                 local_seconds: 0.5 * i as f64,
+                local_cpu_seconds: 0.25 * i as f64,
             })
             .collect();
         let split = TimeSplit::of(&times, 4, 20.0);
@@ -2133,7 +2147,8 @@ mod tests {
         assert_eq!(split.round_seconds, 10.0);
         assert_eq!(split.local_seconds, 5.0);
         assert_eq!(split.coordinator_seconds, 10.0);
-        assert_eq!(split.critical_path_seconds(), 15.0);
+        assert_eq!(split.local_cpu_seconds, 2.5);
+        assert_eq!(split.critical_path_seconds(), 12.5);
         assert_eq!(split.exchange_seconds(), 5.0);
         assert_eq!(TimeSplit::of(&times, 99, 0.0).rounds, 10);
         let all = RoundStats::of(&times, None).unwrap();

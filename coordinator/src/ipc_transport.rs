@@ -311,6 +311,7 @@ impl Iceoryx2Transport {
                 decrement: f64::NAN,
                 evaluations: 0,
                 seconds: h.solve_seconds,
+                cpu_seconds: h.cpu_seconds,
             },
         })
     }

@@ -217,6 +217,7 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
         RequestKind::Simulate => local.simulate(r.first, r.second).map_err(err),
         RequestKind::Tangent | RequestKind::Adjoint => {
             let start = std::time::Instant::now();
+            let cpu = subsystem_node::solver::thread_cpu_seconds();
             let t = if r.kind == RequestKind::Tangent {
                 local.tangent(r.first, r.second)
             } else {
@@ -239,6 +240,7 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
                     decrement: 0.0,
                     evaluations: 0,
                     seconds: start.elapsed().as_secs_f64(),
+                    cpu_seconds: subsystem_node::solver::thread_cpu_seconds() - cpu,
                 },
             })
         }

@@ -110,6 +110,17 @@ fn in_few_iterations_to(
         r.seconds
     );
     assert!(split.local_seconds < split.round_seconds && split.critical_path_seconds() < r.seconds);
+    // CPU time: positive in every round, and summed over the rounds at most the wall
+    // time of the same computations (round by round the thread clock of this VM jitters
+    // by up to ~0.2 ms against the wall clock, on average by 0.03%).
+    assert!(
+        r.round_times.iter().all(|t| t.local_cpu_seconds > 0.0),
+        "{name}"
+    );
+    assert!(
+        split.local_cpu_seconds <= 1.05 * split.local_seconds + 2e-3,
+        "{name}: {split:?}"
+    );
     // Up to the error test: the rounds before the first plain iteration that met it.
     let met = r.error_met_split().expect("the error test was met");
     let k = r

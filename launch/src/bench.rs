@@ -81,11 +81,12 @@ struct RoundCost {
     default_relative_gap: f64,
     /// Where the median run's time to the error test went (its `error_met_split`): the
     /// round trips, the slowest subsystem's computation within them (summed over the
-    /// rounds), the coordinator's own work (s), and the same round trips at the floor:
-    /// their count times `floor_exchange_median` (s).
+    /// rounds; wall, and the largest CPU time), the coordinator's own work (s), and the
+    /// same round trips at the floor: their count times `floor_exchange_median` (s).
     default_error_rounds: u64,
     default_error_round_seconds: f64,
     default_error_local_seconds: f64,
+    default_error_local_cpu_seconds: f64,
     default_error_coordinator_seconds: f64,
     default_error_floor_seconds: f64,
 }
@@ -103,8 +104,8 @@ struct Scaling {
     median_iteration_seconds: f64,
     /// Median of every round trip's time (start, solve and tangent rounds alike, s).
     median_round_seconds: f64,
-    /// Sum over the rounds of the slowest subsystem's computation, plus the
-    /// coordinator's own work between rounds (s): the wall time with one core per
+    /// Sum over the rounds of the largest CPU time of a subsystem's computation, plus
+    /// the coordinator's own work between rounds (s): the wall time with one core per
     /// process and an instant transport.
     critical_path_seconds: f64,
     coordinator_peak_rss_kb: Option<u64>,
@@ -329,6 +330,7 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         default_error_rounds: error_split["rounds"].as_u64().unwrap_or(0),
         default_error_round_seconds: split_seconds("round_seconds"),
         default_error_local_seconds: split_seconds("local_seconds"),
+        default_error_local_cpu_seconds: split_seconds("local_cpu_seconds"),
         default_error_coordinator_seconds: split_seconds("coordinator_seconds"),
         default_error_floor_seconds: error_split["rounds"].as_u64().unwrap_or(0) as f64 * fe,
     };
@@ -354,7 +356,7 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             median_round_seconds: r["round_times"]["all"]["median_seconds"]
                 .as_f64()
                 .unwrap_or(f64::NAN),
-            critical_path_seconds: ["local_seconds", "coordinator_seconds"]
+            critical_path_seconds: ["local_cpu_seconds", "coordinator_seconds"]
                 .iter()
                 .map(|k| r["time_split"][k].as_f64().unwrap_or(f64::NAN))
                 .sum(),
@@ -400,7 +402,7 @@ fn markdown(b: &Bench) -> String {
     let r = &b.round_cost;
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
     let mut s = format!(
-        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median round trip of an iteration): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}. Paired per iteration, the exchange less its slowest local solve: iceoryx2 {}, in-process {}; the slowest local solve itself: iceoryx2 {}, in-process {}; transport_overhead_ratio = {:.3} (what iceoryx2 adds over threads, per round).\n\nDefault method on dual-arm as processes, {} runs: {} of coordination at the median ({} .. {}), {} to NSSE <= 1e-12, the error test alone (fastest {}); the median run: {} iterations, {} rounds (median {}), relative J gap {:.1e}. Its time to NSSE <= 1e-12: {} round trips, {} (of which the slowest subsystem's computation, summed over the rounds, {}), and {} of the coordinator's own work; the same round trips at the floor exchange: {}.\n\n",
+        "Machine: {}\n\n| dual-arm round | median | p90 |\n|---|---|---|\n| iceoryx2 (4 processes) | {} | {} |\n| in-process (threads) | {} | {} |\n| slowest local solve of a round | {} | |\n| floor (nodes answer at once) | {} | |\n\noverhead_ratio = {:.3}, floor_ratio = {:.2} (per round: the exchange and the coordinator's update after it).\n\nThe exchange alone (median round trip of an iteration): iceoryx2 {}, in-process {}, floor {}; exchange overhead_ratio = {:.3}, exchange floor_ratio = {:.2}. Paired per iteration, the exchange less its slowest local solve: iceoryx2 {}, in-process {}; the slowest local solve itself: iceoryx2 {}, in-process {}; transport_overhead_ratio = {:.3} (what iceoryx2 adds over threads, per round).\n\nDefault method on dual-arm as processes, {} runs: {} of coordination at the median ({} .. {}), {} to NSSE <= 1e-12, the error test alone (fastest {}); the median run: {} iterations, {} rounds (median {}), relative J gap {:.1e}. Its time to NSSE <= 1e-12: {} round trips, {} (of which the slowest subsystem's computation, summed over the rounds, {}; its CPU time {}), and {} of the coordinator's own work; the same round trips at the floor exchange: {}.\n\n",
         b.machine,
         ms(r.iceoryx2_median),
         ms(r.iceoryx2_p90),
@@ -433,6 +435,7 @@ fn markdown(b: &Bench) -> String {
         r.default_error_rounds,
         ms(r.default_error_round_seconds),
         ms(r.default_error_local_seconds),
+        ms(r.default_error_local_cpu_seconds),
         ms(r.default_error_coordinator_seconds),
         ms(r.default_error_floor_seconds)
     );

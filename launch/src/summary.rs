@@ -79,8 +79,8 @@ pub fn print(r: &RunResult, files: &[PathBuf]) {
     );
     if let Some(t) = &r.time_split {
         println!(
-            "time split      {} round trips {:.3} s (the slowest subsystem's computation {:.3} s), the coordinator's own work {:.3} s",
-            t.rounds, t.round_seconds, t.local_seconds, t.coordinator_seconds
+            "time split      {} round trips {:.3} s (the slowest subsystem's computation {:.3} s, CPU {:.3} s), the coordinator's own work {:.3} s",
+            t.rounds, t.round_seconds, t.local_seconds, t.local_cpu_seconds, t.coordinator_seconds
         );
     }
     println!("wall time       {:.3} s", r.wall_seconds);

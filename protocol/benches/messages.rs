@@ -108,6 +108,7 @@ impl Link {
             status: SolveStatus::Converged,
             gradient_norm: 3e-11,
             solve_seconds: 2e-3,
+            cpu_seconds: 1.5e-3,
             min_curvature: None,
         }
     }

@@ -30,8 +30,8 @@ pub use node_to_coordinator::{
 /// Version of this protocol; bump on any change of a header, a control message, a name
 /// or of who is notified when (5: `Setup` also notifies the node's predictions event, the
 /// one event a node waits on; 6: predictions carry the continuation stage and its
-/// proximal weight).
-pub const PROTOCOL_VERSION: u32 = 6;
+/// proximal weight; 7: responses carry the CPU time of the node's computation).
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// The `kind` field of both hot-path headers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -42,6 +42,9 @@ pub struct ResponseHeader {
     /// In a continuation stage, the smallest eigenvalue of an arm's local Hessian
     /// without the proximal term at its answer; NaN when there is none.
     pub min_curvature: f64,
+    /// CPU time of the node's computation for the round (its thread's, so without the
+    /// time it waited for a core).
+    pub cpu_seconds: f64,
 }
 
 /// How a local solve ended (wire codes; the solver's own status maps onto these).
@@ -92,6 +95,8 @@ pub struct SolveSummary {
     pub gradient_norm: f64,
     /// Wall-clock seconds.
     pub solve_seconds: f64,
+    /// CPU seconds of the computing thread.
+    pub cpu_seconds: f64,
     /// See [`ResponseHeader::min_curvature`] (`None` travels as NaN).
     pub min_curvature: Option<f64>,
 }
@@ -133,6 +138,7 @@ impl<'a> Response<'a> {
             gradient_norm: self.summary.gradient_norm,
             solve_seconds: self.summary.solve_seconds,
             min_curvature: self.summary.min_curvature.unwrap_or(f64::NAN),
+            cpu_seconds: self.summary.cpu_seconds,
         })
     }
 }
@@ -178,6 +184,7 @@ pub fn decode<'a>(
             status: SolveStatus::from_code(header.status)?,
             gradient_norm: header.gradient_norm,
             solve_seconds: header.solve_seconds,
+            cpu_seconds: header.cpu_seconds,
             min_curvature: (!header.min_curvature.is_nan()).then_some(header.min_curvature),
         },
         data: payload,

@@ -86,7 +86,7 @@ proptest! {
         let h = ResponseHeader {
             protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples,
             reserved: 0, local_cost: cost, iterations: 1, status, gradient_norm: 0.0, solve_seconds: 0.0,
-            min_curvature: f64::NAN,
+            min_curvature: f64::NAN, cpu_seconds: 0.0,
         };
         let payload = vec![0.0; len];
         match node_to_coordinator::decode(&h, &payload, &expected()) {
@@ -175,7 +175,7 @@ proptest! {
         let r = ResponseHeader {
             protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples,
             reserved, local_cost: f64::NAN, iterations: reserved, status,
-            gradient_norm: f64::INFINITY, solve_seconds: -1.0, min_curvature: weight,
+            gradient_norm: f64::INFINITY, solve_seconds: -1.0, min_curvature: weight, cpu_seconds: -weight,
         };
         let _ = node_to_coordinator::decode(&r, &payload, &expected);
     }

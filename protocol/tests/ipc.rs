@@ -82,6 +82,7 @@ fn node_main(run: RunId, subsystem: SubsystemId) -> Result<u64, ProtocolError> {
                     status: SolveStatus::Converged,
                     gradient_norm: 1e-9,
                     solve_seconds: 1e-3,
+                    cpu_seconds: 5e-4,
                     min_curvature: None,
                 };
                 link.send_response(round, spec.response, summary, &out)?;
@@ -318,6 +319,7 @@ fn stale_responses_are_dropped_and_waiting_does_not_spin() {
         status: SolveStatus::Stalled,
         gradient_norm: 0.0,
         solve_seconds: 0.0,
+        cpu_seconds: 0.0,
         min_curvature: None,
     };
     let data = vec![0.0; s.response.payload_len().unwrap()];

@@ -277,6 +277,7 @@ fn summary() -> SolveSummary {
         status: SolveStatus::MaxIterations,
         gradient_norm: 1e-4,
         solve_seconds: 0.25,
+        cpu_seconds: 0.125,
         min_curvature: None,
     }
 }
@@ -301,6 +302,8 @@ fn response_round_trip_and_rejections() {
     );
     // The plain local curvature of a continuation stage travels (NaN when none).
     assert!(header.min_curvature.is_nan());
+    // Both clocks of the node's computation travel.
+    assert_eq!((header.solve_seconds, header.cpu_seconds), (0.25, 0.125));
     let curved = Response {
         summary: SolveSummary {
             min_curvature: Some(-0.0125),

@@ -364,6 +364,7 @@ impl LocalProblem {
         self.check_sequences("prediction", first, second)?;
         self.set_predictions(first, second);
         let start = std::time::Instant::now();
+        let cpu = crate::solver::thread_cpu_seconds();
         let cost = self.ocp.gradient(&self.tau).total();
         let g = self.ocp.sweep().gradient();
         let gradient_norm = g.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -381,6 +382,7 @@ impl LocalProblem {
             decrement: f64::NAN,
             evaluations: 1,
             seconds: start.elapsed().as_secs_f64(),
+            cpu_seconds: crate::solver::thread_cpu_seconds() - cpu,
         }))
     }
 

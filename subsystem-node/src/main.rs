@@ -232,6 +232,7 @@ impl Worker {
                 status: WireStatus::Converged,
                 gradient_norm: 0.0,
                 solve_seconds: 0.0,
+                cpu_seconds: 0.0,
                 min_curvature: None,
             });
         }
@@ -256,6 +257,7 @@ impl Worker {
     ) -> Result<SolveSummary, subsystem_node::Error> {
         self.local.check_stage(stage)?;
         let start = std::time::Instant::now();
+        let cpu = subsystem_node::solver::thread_cpu_seconds();
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
         let t = if ask == Ask::Tangent {
@@ -270,6 +272,7 @@ impl Worker {
             status: WireStatus::Converged,
             gradient_norm: 0.0,
             solve_seconds: start.elapsed().as_secs_f64(),
+            cpu_seconds: subsystem_node::solver::thread_cpu_seconds() - cpu,
             min_curvature: None,
         })
     }
@@ -321,6 +324,7 @@ fn summary(r: &Response) -> SolveSummary {
         },
         gradient_norm: r.report.gradient_norm,
         solve_seconds: r.report.seconds,
+        cpu_seconds: r.report.cpu_seconds,
         min_curvature: r.min_curvature,
     }
 }
@@ -463,6 +467,7 @@ fn session(link: &mut NodeLink, idle: Duration, faults: &fault::Faults) -> Resul
                     status: WireStatus::Failed,
                     gradient_norm: f64::NAN,
                     solve_seconds: 0.0,
+                    cpu_seconds: 0.0,
                     min_curvature: None,
                 };
                 if let Err(send) =

@@ -145,6 +145,15 @@ pub struct SolveReport {
     pub evaluations: usize,
     /// Wall time (s).
     pub seconds: f64,
+    /// CPU time of the thread that solved (s): the wall time less what it waited for a
+    /// core while other processes ran on it.
+    pub cpu_seconds: f64,
+}
+
+/// CPU time consumed so far by the calling thread (s).
+pub fn thread_cpu_seconds() -> f64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
 }
 
 impl SolveReport {
@@ -160,6 +169,7 @@ impl SolveReport {
             decrement: f64::NAN,
             evaluations: 0,
             seconds: 0.0,
+            cpu_seconds: 0.0,
         }
     }
 }
@@ -311,6 +321,7 @@ pub fn solve_objective_with(
     curvature: &mut Curvature,
 ) -> SolveReport {
     let start = Instant::now();
+    let cpu = thread_cpu_seconds();
     let evals0 = obj.evaluations();
     let mut report = match options.method {
         LocalMethod::TruncatedNewton => truncated_newton(obj, tau, options, start),
@@ -326,6 +337,7 @@ pub fn solve_objective_with(
     };
     report.evaluations = obj.evaluations() - evals0;
     report.seconds = start.elapsed().as_secs_f64();
+    report.cpu_seconds = thread_cpu_seconds() - cpu;
     report
 }
 

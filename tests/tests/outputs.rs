@@ -242,6 +242,11 @@ fn check_outputs(dir: &Path) -> Value {
     assert_eq!(split["rounds"].as_u64(), r["rounds"].as_u64());
     assert!(close(f(split, "round_seconds"), total("all")));
     assert!(f(split, "local_seconds") > 0.0 && f(split, "local_seconds") < total("all"));
+    // The subsystems' CPU time of the same computations (the node's thread clock).
+    assert!(
+        f(split, "local_cpu_seconds") > 0.0
+            && f(split, "local_cpu_seconds") <= 1.05 * f(split, "local_seconds") + 2e-3
+    );
     assert!(
         (f(split, "round_seconds") + f(split, "coordinator_seconds")
             - r["coordination_seconds"]
