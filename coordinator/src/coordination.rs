@@ -223,7 +223,7 @@ impl CoordinationOptions {
         if self.max_iterations == 0 {
             return bad("max_iterations", "must be at least 1");
         }
-        if !(self.max_seconds > 0.0) {
+        if self.max_seconds.is_nan() || self.max_seconds <= 0.0 {
             return bad("max_seconds", "must be positive");
         }
         if let Some(c) = self.continuation {

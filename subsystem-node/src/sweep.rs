@@ -415,7 +415,7 @@ impl<T: Real> Sweep<T> {
         let seq = 2 * self.samples();
         let nf = self.fine_steps();
         let j = n / 4;
-        let is_grid = n % 4 == 0;
+        let is_grid = n.is_multiple_of(4);
         // Torque cost at grid points j < Nf.
         if is_grid && j < nf {
             let k = j / self.substeps;
