@@ -1562,39 +1562,66 @@ const ORTHOGONALISE_BLOCK: usize = 1024;
 /// Krylov basis does not fit in the caches and orthogonalisation is bound by memory
 /// reads: alone on 20 vectors 11.0 -> 4.0 ms (one pass) or 7.0 ms (two); within runs,
 /// where GMRES near convergence often needs the second pass, 1.0 -> 0.8-0.9 s of a 3.6-
-/// 4.6 s coordination.
+/// 4.6 s coordination. The second pass's coefficients are summed during the first
+/// pass's subtraction, block by block, from the basis blocks just read (bit for bit the
+/// sums of a separate pass): three reads of the basis where two passes are needed, not
+/// four (ring-64 in-process, three alternating runs each, the coordinator's own time
+/// 2.18 -> 1.81 s at the median, the same torques to the bit; splitting the vector
+/// between two threads gave nothing: the reads are bound by the memory's bandwidth,
+/// not by one core).
 fn orthogonalise(w: &mut [f64], basis: &[Vec<f64>], col: &mut [f64]) {
-    let mut before = sq(w).sqrt();
-    let mut h = vec![0.0; basis.len()];
-    for _pass in 0..2 {
-        h.iter_mut().for_each(|x| *x = 0.0);
-        for (start, chunk) in (0..w.len())
-            .step_by(ORTHOGONALISE_BLOCK)
-            .zip(w.chunks(ORTHOGONALISE_BLOCK))
-        {
-            for (hi, v) in h.iter_mut().zip(basis) {
-                *hi += dot(chunk, &v[start..start + chunk.len()]);
+    let k = basis.len();
+    let before = sq(w).sqrt();
+    // First pass: the coefficients, one read of the basis.
+    let mut h = vec![0.0; k];
+    for (start, chunk) in (0..w.len())
+        .step_by(ORTHOGONALISE_BLOCK)
+        .zip(w.chunks(ORTHOGONALISE_BLOCK))
+    {
+        for (hi, v) in h.iter_mut().zip(basis) {
+            *hi += dot(chunk, &v[start..start + chunk.len()]);
+        }
+    }
+    // The subtraction, and with it the second pass's coefficients: a block of `w` is
+    // final once its own subtraction is done, and the basis blocks it read are still
+    // in the cache, so the second pass costs no read of the basis from memory unless
+    // its subtraction is needed (the same sums in the same order as a separate pass).
+    let mut h2 = vec![0.0; k];
+    for (start, chunk) in (0..w.len())
+        .step_by(ORTHOGONALISE_BLOCK)
+        .zip(w.chunks_mut(ORTHOGONALISE_BLOCK))
+    {
+        let len = chunk.len();
+        for (hi, v) in h.iter().zip(basis) {
+            for (x, y) in chunk.iter_mut().zip(&v[start..start + len]) {
+                *x -= hi * y;
             }
         }
-        for (start, chunk) in (0..w.len())
-            .step_by(ORTHOGONALISE_BLOCK)
-            .zip(w.chunks_mut(ORTHOGONALISE_BLOCK))
-        {
-            let len = chunk.len();
-            for (hi, v) in h.iter().zip(basis) {
-                for (x, y) in chunk.iter_mut().zip(&v[start..start + len]) {
-                    *x -= hi * y;
-                }
+        for (hi, v) in h2.iter_mut().zip(basis) {
+            *hi += dot(chunk, &v[start..start + len]);
+        }
+    }
+    for (c, hi) in col.iter_mut().zip(&h) {
+        *c += hi;
+    }
+    let after = sq(w).sqrt();
+    if after > std::f64::consts::FRAC_1_SQRT_2 * before {
+        return;
+    }
+    // Second pass.
+    for (start, chunk) in (0..w.len())
+        .step_by(ORTHOGONALISE_BLOCK)
+        .zip(w.chunks_mut(ORTHOGONALISE_BLOCK))
+    {
+        let len = chunk.len();
+        for (hi, v) in h2.iter().zip(basis) {
+            for (x, y) in chunk.iter_mut().zip(&v[start..start + len]) {
+                *x -= hi * y;
             }
         }
-        for (c, hi) in col.iter_mut().zip(&h) {
-            *c += hi;
-        }
-        let after = sq(w).sqrt();
-        if after > std::f64::consts::FRAC_1_SQRT_2 * before {
-            break;
-        }
-        before = after;
+    }
+    for (c, hi) in col.iter_mut().zip(&h2) {
+        *c += hi;
     }
 }
 
