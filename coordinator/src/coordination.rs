@@ -1591,14 +1591,9 @@ fn orthogonalise(w: &mut [f64], basis: &[Vec<f64>], col: &mut [f64]) {
         .step_by(ORTHOGONALISE_BLOCK)
         .zip(w.chunks_mut(ORTHOGONALISE_BLOCK))
     {
-        let len = chunk.len();
-        for (hi, v) in h.iter().zip(basis) {
-            for (x, y) in chunk.iter_mut().zip(&v[start..start + len]) {
-                *x -= hi * y;
-            }
-        }
+        subtract_block(chunk, start, basis, &h);
         for (hi, v) in h2.iter_mut().zip(basis) {
-            *hi += dot(chunk, &v[start..start + len]);
+            *hi += dot(chunk, &v[start..start + chunk.len()]);
         }
     }
     for (c, hi) in col.iter_mut().zip(&h) {
@@ -1613,15 +1608,20 @@ fn orthogonalise(w: &mut [f64], basis: &[Vec<f64>], col: &mut [f64]) {
         .step_by(ORTHOGONALISE_BLOCK)
         .zip(w.chunks_mut(ORTHOGONALISE_BLOCK))
     {
-        let len = chunk.len();
-        for (hi, v) in h2.iter().zip(basis) {
-            for (x, y) in chunk.iter_mut().zip(&v[start..start + len]) {
-                *x -= hi * y;
-            }
-        }
+        subtract_block(chunk, start, basis, &h2);
     }
     for (c, hi) in col.iter_mut().zip(&h2) {
         *c += hi;
+    }
+}
+
+/// `chunk -= sum_i h_i basis_i[start ..]`, the block of `w` that starts at `start`.
+fn subtract_block(chunk: &mut [f64], start: usize, basis: &[Vec<f64>], h: &[f64]) {
+    let len = chunk.len();
+    for (hi, v) in h.iter().zip(basis) {
+        for (x, y) in chunk.iter_mut().zip(&v[start..start + len]) {
+            *x -= hi * y;
+        }
     }
 }
 
