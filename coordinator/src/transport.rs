@@ -216,14 +216,14 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
         RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
         RequestKind::Simulate => local.simulate(r.first, r.second).map_err(err),
         RequestKind::Tangent | RequestKind::Adjoint => {
-            let start = std::time::Instant::now();
-            let cpu = subsystem_node::solver::thread_cpu_seconds();
+            let clock = subsystem_node::solver::Stopwatch::start();
             let t = if r.kind == RequestKind::Tangent {
                 local.tangent(r.first, r.second)
             } else {
                 local.adjoint(r.first, r.second)
             }
             .map_err(err)?;
+            let (seconds, cpu_seconds) = clock.read();
             Ok(Response {
                 positions: t.positions,
                 price: t.price,
@@ -239,8 +239,8 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
                     last_step: 0.0,
                     decrement: 0.0,
                     evaluations: 0,
-                    seconds: start.elapsed().as_secs_f64(),
-                    cpu_seconds: subsystem_node::solver::thread_cpu_seconds() - cpu,
+                    seconds,
+                    cpu_seconds,
                 },
             })
         }

@@ -264,6 +264,7 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
     let default = &defaults[order[order.len() / 2]];
     let error_split = &default["error_met_split"];
     let split_seconds = |key: &str| error_split[key].as_f64().unwrap_or(f64::NAN);
+    let error_rounds = error_split["rounds"].as_u64().unwrap_or(0);
     let (im, ip) = (
         quantile(pooled(&ipc, "seconds"), 0.5),
         quantile(pooled(&ipc, "seconds"), 0.9),
@@ -327,12 +328,12 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             .as_f64()
             .unwrap_or(f64::NAN),
         default_relative_gap: default["relative_gap"].as_f64().unwrap_or(f64::NAN),
-        default_error_rounds: error_split["rounds"].as_u64().unwrap_or(0),
+        default_error_rounds: error_rounds,
         default_error_round_seconds: split_seconds("round_seconds"),
         default_error_local_seconds: split_seconds("local_seconds"),
         default_error_local_cpu_seconds: split_seconds("local_cpu_seconds"),
         default_error_coordinator_seconds: split_seconds("coordinator_seconds"),
-        default_error_floor_seconds: error_split["rounds"].as_u64().unwrap_or(0) as f64 * fe,
+        default_error_floor_seconds: error_rounds as f64 * fe,
     };
     let sizes: &[usize] = if args.quick {
         &[2, 4, 8]

@@ -363,8 +363,7 @@ impl LocalProblem {
     pub fn simulate(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Response> {
         self.check_sequences("prediction", first, second)?;
         self.set_predictions(first, second);
-        let start = std::time::Instant::now();
-        let cpu = crate::solver::thread_cpu_seconds();
+        let clock = crate::solver::Stopwatch::start();
         let cost = self.ocp.gradient(&self.tau).total();
         let g = self.ocp.sweep().gradient();
         let gradient_norm = g.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -373,6 +372,7 @@ impl LocalProblem {
         } else {
             crate::solver::SolveStatus::Diverged
         };
+        let (seconds, cpu_seconds) = clock.read();
         Ok(self.report(SolveReport {
             status,
             iterations: 0,
@@ -381,8 +381,8 @@ impl LocalProblem {
             last_step: 0.0,
             decrement: f64::NAN,
             evaluations: 1,
-            seconds: start.elapsed().as_secs_f64(),
-            cpu_seconds: crate::solver::thread_cpu_seconds() - cpu,
+            seconds,
+            cpu_seconds,
         }))
     }
 

@@ -256,8 +256,7 @@ impl Worker {
         ask: Ask,
     ) -> Result<SolveSummary, subsystem_node::Error> {
         self.local.check_stage(stage)?;
-        let start = std::time::Instant::now();
-        let cpu = subsystem_node::solver::thread_cpu_seconds();
+        let clock = subsystem_node::solver::Stopwatch::start();
         let seq = 2 * self.samples;
         let (first, second) = data.split_at(seq);
         let t = if ask == Ask::Tangent {
@@ -265,14 +264,15 @@ impl Worker {
         } else {
             self.local.adjoint(first, second)?
         };
+        let (solve_seconds, cpu_seconds) = clock.read();
         self.fill(&t.positions, &t.price, &t.torques);
         Ok(SolveSummary {
             local_cost: 0.0,
             iterations: 0,
             status: WireStatus::Converged,
             gradient_norm: 0.0,
-            solve_seconds: start.elapsed().as_secs_f64(),
-            cpu_seconds: subsystem_node::solver::thread_cpu_seconds() - cpu,
+            solve_seconds,
+            cpu_seconds,
             min_curvature: None,
         })
     }

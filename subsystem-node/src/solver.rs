@@ -150,8 +150,36 @@ pub struct SolveReport {
     pub cpu_seconds: f64,
 }
 
+/// The two clocks of a subsystem's computation for a round, started together: the wall
+/// clock and the calling thread's CPU clock (which does not run while the thread waits
+/// for a core).
+#[derive(Debug, Clone, Copy)]
+pub struct Stopwatch {
+    /// When the wall clock started.
+    pub start: Instant,
+    cpu: f64,
+}
+
+impl Stopwatch {
+    /// Both clocks from now.
+    pub fn start() -> Self {
+        Self {
+            start: Instant::now(),
+            cpu: thread_cpu_seconds(),
+        }
+    }
+
+    /// `(wall, CPU)` seconds since [`Self::start`], on the thread that started it.
+    pub fn read(&self) -> (f64, f64) {
+        (
+            self.start.elapsed().as_secs_f64(),
+            thread_cpu_seconds() - self.cpu,
+        )
+    }
+}
+
 /// CPU time consumed so far by the calling thread (s).
-pub fn thread_cpu_seconds() -> f64 {
+fn thread_cpu_seconds() -> f64 {
     let t = rustix::time::clock_gettime(rustix::time::ClockId::ThreadCPUTime);
     t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
 }
@@ -320,8 +348,8 @@ pub fn solve_objective_with(
     options: &SolverOptions,
     curvature: &mut Curvature,
 ) -> SolveReport {
-    let start = Instant::now();
-    let cpu = thread_cpu_seconds();
+    let clock = Stopwatch::start();
+    let start = clock.start;
     let evals0 = obj.evaluations();
     let mut report = match options.method {
         LocalMethod::TruncatedNewton => truncated_newton(obj, tau, options, start),
@@ -336,8 +364,7 @@ pub fn solve_objective_with(
         } => gradient(obj, tau, options, step_size, threshold, start),
     };
     report.evaluations = obj.evaluations() - evals0;
-    report.seconds = start.elapsed().as_secs_f64();
-    report.cpu_seconds = thread_cpu_seconds() - cpu;
+    (report.seconds, report.cpu_seconds) = clock.read();
     report
 }
 
