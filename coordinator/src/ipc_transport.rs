@@ -9,7 +9,8 @@
 //! Wire layout (see `docs/processes.md`): predictions are 2 sequences of `samples`
 //! two-vectors (`first`, `second` of the [`Request`]); responses are positions, prices,
 //! and for an arm a third sequence whose first `2N` numbers are its torques (zero-padded).
-//! This module belongs to the coordinator binary, so the library stays free of iceoryx2.
+//! The layout is written and read by `subsystem_node::node::codec`, the one round codec of
+//! both ends. Feature `process`: without it the library stays free of iceoryx2.
 //!
 //! Restarts (`--restarts N`, what `launch run --restart N` passes): when a node process
 //! dies during a round, the transport waits for its replacement (respawned by the
@@ -20,39 +21,15 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use coordinator::transport::{Request, RequestKind, Transport};
-use coordinator::{Error, Result};
-use protocol::ipc::{CoordinatorLink, NodeSpec, OnDeath, ReceivedResponse, RoundOutcome};
-use protocol::{ProtocolError, Register, Shape, SolveStatus as WireStatus, SubsystemId};
-use subsystem_node::local::{Response, Subsystem};
+use protocol::ipc::{CoordinatorLink, OnDeath, ReceivedResponse, RoundOutcome};
+use protocol::{ProtocolError, Register, SolveStatus as WireStatus, SubsystemId};
+use subsystem_node::local::Response;
 use subsystem_node::model::Problem;
-use subsystem_node::solver::{SolveReport, SolveStatus};
+use subsystem_node::node::codec::{self, wire_id};
 use tracing::{debug, info, warn};
 
-/// The wire id of a core subsystem (`Arm(0)` is `arm-1`).
-pub fn wire_id(s: Subsystem) -> SubsystemId {
-    match s {
-        Subsystem::Arm(i) => SubsystemId::arm(i as u32 + 1).expect("i + 1 >= 1"),
-        Subsystem::Object => SubsystemId::Object,
-    }
-}
-
-/// The services every subsystem of `problem` needs: arms first, then the object.
-pub fn node_specs(problem: &Problem) -> Vec<NodeSpec> {
-    let samples = problem.samples() as u32;
-    let arm = |i| NodeSpec {
-        subsystem: wire_id(Subsystem::Arm(i)),
-        prediction: Shape::new(2, samples),
-        response: Shape::new(3, samples),
-    };
-    let mut specs: Vec<NodeSpec> = (0..problem.arm_count()).map(arm).collect();
-    specs.push(NodeSpec {
-        subsystem: SubsystemId::Object,
-        prediction: Shape::new(2, samples),
-        response: Shape::new(2, samples),
-    });
-    specs
-}
+use crate::transport::{Request, RequestKind, Transport};
+use crate::{Error, Result};
 
 fn transport_error(subsystem: impl ToString, reason: impl Into<String>) -> Error {
     Error::Transport {
@@ -276,44 +253,19 @@ impl Iceoryx2Transport {
         let h = r.header();
         let status = WireStatus::from_code(h.status)
             .map_err(|e| transport_error(id, format!("round {round}: {e}")))?;
-        let status = match status {
-            WireStatus::Converged => SolveStatus::Converged,
-            WireStatus::MaxIterations => SolveStatus::MaxIterations,
-            WireStatus::MaxTime => SolveStatus::MaxTime,
-            WireStatus::Stalled => SolveStatus::Stalled,
+        if status == WireStatus::Failed {
             // The coordination loop reports a diverged local solve with the subsystem and
             // the round, and writes what it had.
-            WireStatus::Failed => {
-                warn!(subsystem = %id, round, "its local solve failed (see its log)");
-                SolveStatus::Diverged
-            }
-        };
-        let seq = 2 * self.samples;
-        let data = r.payload();
-        let torques = match id {
-            SubsystemId::Arm(_) => data[2 * seq..2 * seq + 2 * self.intervals].to_vec(),
-            SubsystemId::Object => Vec::new(),
-        };
-        Ok(Response {
-            positions: data[..seq].to_vec(),
-            price: data[seq..2 * seq].to_vec(),
-            torques,
-            min_curvature: (!h.min_curvature.is_nan()).then_some(h.min_curvature),
-            cost: h.local_cost,
-            // Not on the wire; the coordination loop does not use it.
-            objective: h.local_cost,
-            report: SolveReport {
-                status,
-                iterations: h.iterations as usize,
-                cost: h.local_cost,
-                gradient_norm: h.gradient_norm,
-                last_step: f64::NAN,
-                decrement: f64::NAN,
-                evaluations: 0,
-                seconds: h.solve_seconds,
-                cpu_seconds: h.cpu_seconds,
-            },
-        })
+            warn!(subsystem = %id, round, "its local computation failed (see its log)");
+        }
+        Ok(codec::read_response(
+            id,
+            h,
+            status,
+            r.payload(),
+            self.samples,
+            self.intervals,
+        ))
     }
 }
 
@@ -347,9 +299,7 @@ impl Transport for Iceoryx2Transport {
                     ),
                 ));
             }
-            self.buffer.clear();
-            self.buffer.extend_from_slice(r.first);
-            self.buffer.extend_from_slice(r.second);
+            codec::write_request(&mut self.buffer, r.first, r.second);
             send(&self.link, r.kind, *id, round, &self.buffer).map_err(|e| {
                 transport_error(
                     id,
@@ -360,10 +310,7 @@ impl Transport for Iceoryx2Transport {
         self.last_round = round;
         for (r, id) in requests.iter().zip(&ids) {
             if r.kind == RequestKind::Solve {
-                let base = self.last_solve.entry(*id).or_default();
-                base.clear();
-                base.extend_from_slice(r.first);
-                base.extend_from_slice(r.second);
+                codec::write_request(self.last_solve.entry(*id).or_default(), r.first, r.second);
             }
         }
         let started = Instant::now();
@@ -425,8 +372,7 @@ impl Transport for Iceoryx2Transport {
                 let k = ids.iter().position(|id| *id == d);
                 let current = k.filter(|&k| answers[k].is_none()).map(|k| {
                     let mut data = Vec::with_capacity(2 * seq);
-                    data.extend_from_slice(requests[k].first);
-                    data.extend_from_slice(requests[k].second);
+                    codec::write_request(&mut data, requests[k].first, requests[k].second);
                     (requests[k].kind, data)
                 });
                 self.recover(

@@ -1,12 +1,24 @@
 //! armada's second level: the centralised reference solver and the coordination of the
 //! subsystems' local problems (SPEC §7), written against a small transport trait so
 //! that the same loop runs in-process and over iceoryx2.
+//!
+//! Without default features the crate is that library alone: no iceoryx2, no command line.
+//! The `process` feature (on by default) adds the coordinator process: [`cli`] (the
+//! coordination settings as arguments, shared with `launch`), [`ipc_transport`] (the
+//! [`transport::Transport`] over iceoryx2) and [`process`] (the body of the `coordinator`
+//! binary and of `launch coordinator`).
 
 pub mod centralized;
-pub mod cli;
 pub mod coordination;
 pub mod error;
 pub mod report;
 pub mod transport;
+
+#[cfg(feature = "process")]
+pub mod cli;
+#[cfg(feature = "process")]
+pub mod ipc_transport;
+#[cfg(feature = "process")]
+pub mod process;
 
 pub use error::{Error, Result};

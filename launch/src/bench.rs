@@ -187,6 +187,7 @@ fn machine() -> String {
 /// Runs the benchmark.
 pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
     let out = &args.out;
+    crate::common::prepare_output_dir(out)?;
     let say = |m: &str| {
         if !quiet {
             eprintln!("bench: {m}");

@@ -12,7 +12,20 @@ use coordinator::transport::InProcess;
 use subsystem_node::local::default_options as local_options;
 use subsystem_node::model::Problem;
 
-use crate::common::{load_scenario, write_output};
+use crate::common::{load_scenario, prepare_output_dir, write_output};
+
+/// `launch --help`: every subcommand with a one-line example.
+const EXAMPLES: &str = "\
+Examples:
+  launch                                  run dual-arm as processes, write out/
+  launch run ring-16 --out out/ring-16    any built-in scenario or a TOML file
+  launch centralized dual-arm             the reference solver alone
+  launch compare dual-arm ring-4          every method side by side
+  launch bench --quick                    round cost and scaling (bench.json)
+  launch scenario ring-4 > my.toml        a built-in scenario as TOML
+  launch clean --dry-run                  what dead runs left in shared memory
+  launch coordinator --run r1 dual-arm    one process of a run, by hand (debugging)
+  launch node --run r1 --subsystem arm-1  one node of run r1, by hand (debugging)";
 
 /// armada: hierarchical optimal control of multiple-arm robots (Sadati and Babazadeh,
 /// IFAC 2005), with prices, verified against the centralised optimum.
@@ -21,7 +34,8 @@ use crate::common::{load_scenario, write_output};
     name = "launch",
     version,
     about,
-    args_conflicts_with_subcommands = true
+    args_conflicts_with_subcommands = true,
+    after_help = EXAMPLES
 )]
 pub struct Cli {
     /// Print nothing but errors.
@@ -38,20 +52,59 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Runs the hierarchical coordination (the default).
+    #[command(after_help = "Examples:
+  launch run                              dual-arm, one process per subsystem, into out/
+  launch run ring-8 --restart 2           respawn a node that dies, up to twice
+  launch run --method anderson            another coordination method
+  launch run ring-4 --transport in-process --out out/ring-4
+  launch run my.toml                      a scenario file (see launch scenario)")]
     Run(RunArgs),
     /// Solves the whole problem in one process (the reference).
+    #[command(after_help = "Examples:
+  launch centralized                      dual-arm, into out/
+  launch centralized dual-arm-paper --out out/paper")]
     Centralized(CentralizedArgs),
     /// Measures round cost against its floors and scaling over ring-n (bench.json).
+    #[command(after_help = "Examples:
+  launch bench --quick                    ring-2, ring-4, ring-8; well under a minute
+  launch bench --out out/bench            the full set")]
     Bench(crate::bench::BenchArgs),
     /// Runs the centralised solve and every method on scenarios, side by side.
+    #[command(after_help = "Examples:
+  launch compare dual-arm ring-4
+  launch compare ring-8 --max-seconds 30 --out out/compare")]
     Compare(crate::compare::CompareArgs),
     /// Removes the shared memory that dead runs left behind (never a live run's).
+    #[command(after_help = "Examples:
+  launch clean                            every dead run's leftovers
+  launch clean --dry-run                  only list them
+  launch clean RUN_ID                     one run's")]
     Clean(crate::clean::CleanArgs),
     /// Prints a built-in scenario as TOML (every number explicit).
+    #[command(after_help = "Examples:
+  launch scenario dual-arm
+  launch scenario ring-4 > my.toml        then edit it and: launch run my.toml")]
     Scenario {
         /// Built-in name: dual-arm, dual-arm-paper, ring-N.
         name: String,
     },
+    /// Runs the coordinator process of a run by hand (what `launch run` starts; for
+    /// debugging one process at a time).
+    #[command(after_help = "Example (then start its nodes with launch node):
+  launch coordinator --run r1 dual-arm --out out")]
+    Coordinator(coordinator::process::CoordinatorArgs),
+    /// Runs one subsystem node of a run by hand (what `launch run` starts per arm and for
+    /// the object; for debugging one node under a debugger or a profiler).
+    #[command(after_help = "Example (the coordinator of run r1 waits for it):
+  launch node --run r1 --subsystem arm-2")]
+    Node(subsystem_node::node::NodeArgs),
+}
+
+impl Command {
+    /// Whether this is one process of a run (a role), which sets up its own logging.
+    pub fn is_role(&self) -> bool {
+        matches!(self, Command::Coordinator(_) | Command::Node(_))
+    }
 }
 
 /// Where the subsystems run.
@@ -125,6 +178,8 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Compare(args)) => crate::compare::run(args, quiet),
         Some(Command::Bench(args)) => crate::bench::run(args, quiet),
         Some(Command::Clean(args)) => crate::clean::run(args, quiet),
+        Some(Command::Coordinator(args)) => Ok(coordinator::process::main(&args)),
+        Some(Command::Node(args)) => Ok(subsystem_node::node::process::main(&args)),
         None => run_hierarchical(cli.run, quiet),
     }
 }
@@ -132,6 +187,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
 fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
     let scenario = load_scenario(&args.scenario)?;
     let problem = Problem::new(&scenario);
+    prepare_output_dir(&args.out)?;
     let mut options = match args.gradient_step {
         Some(step) => gradient_options(step, 1e-12, 100_000),
         None => default_options(),
@@ -207,6 +263,7 @@ fn run_in_process(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options();
     options.validate()?;
+    prepare_output_dir(&args.out)?;
     let kind = options.method.local_kind();
     let mut transport = InProcess::new(&problem, kind, local_options(kind))?;
     let result = coordinate(&problem, &mut transport, &options)?;

@@ -14,7 +14,7 @@ use serde::Serialize;
 use subsystem_node::local::default_options as local_options;
 use subsystem_node::model::Problem;
 
-use crate::common::{load_scenario, write_output};
+use crate::common::{load_scenario, prepare_output_dir, write_output};
 
 /// Arguments of `launch compare`.
 #[derive(Debug, Args)]
@@ -87,9 +87,14 @@ fn label(method: &Method, plain: bool) -> String {
 
 /// Runs the comparison.
 pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
+    let scenarios = args
+        .scenarios
+        .iter()
+        .map(|name| load_scenario(name))
+        .collect::<Result<Vec<_>>>()?;
+    prepare_output_dir(&args.out)?;
     let mut rows = Vec::new();
-    for name in &args.scenarios {
-        let scenario = load_scenario(name)?;
+    for scenario in scenarios {
         let problem = Problem::new(&scenario);
         let central = solve_centralized(&problem, None, &default_options())?;
         rows.push(Row {

@@ -1,6 +1,10 @@
-//! `launch run` over iceoryx2: spawns the coordinator and one `subsystem-node` per
-//! subsystem as separate OS processes of one fresh run, prefixes their output with their
-//! names, supervises them, removes the run's shared memory and prints the summary.
+//! `launch run` over iceoryx2: spawns the coordinator and one node per subsystem as
+//! separate OS processes of one fresh run (this executable in its `coordinator` and `node`
+//! roles; `ARMADA_NODE_PROGRAM` names another node executable, for example a node built
+//! for a debugger or a test build, which gets the same environment), prefixes their output
+//! with their names, supervises them, removes the run's shared memory and prints the
+//! summary. A signal stops every process of the run, then `launch` exits with 128 + the
+//! signal's number (130 for Ctrl-C).
 //!
 //! Supervision is event-driven: a reader thread per pipe reports end-of-file (a child
 //! closes its pipes when it exits) and a signal thread reports SIGINT/SIGTERM, all on one
@@ -67,21 +71,50 @@ struct Proc {
     termed: bool,
 }
 
-/// The folder of the workspace binaries: beside this executable.
-fn binary(name: &str) -> Result<PathBuf> {
-    let exe = std::env::current_exe().context("cannot find the launch executable")?;
-    let dir = exe
-        .parent()
-        .context("the launch executable has no folder")?;
-    let path = dir.join(format!("{name}{}", std::env::consts::EXE_SUFFIX));
-    if !path.is_file() {
-        bail!(
-            "binary {name} not found beside launch in {} (build them all with `cargo build --release --workspace`)",
-            dir.display()
-        );
-    }
-    Ok(path)
+/// How to start a process of a run: a program and its first arguments.
+#[derive(Debug, Clone)]
+struct Program {
+    path: PathBuf,
+    args: Vec<&'static str>,
 }
+
+impl Program {
+    /// This executable in `role`.
+    fn role(role: &'static str) -> Result<Self> {
+        let path = std::env::current_exe().context("cannot find the launch executable")?;
+        Ok(Self {
+            path,
+            args: vec![role],
+        })
+    }
+
+    /// The node program: `ARMADA_NODE_PROGRAM` if set (it must exist), else this
+    /// executable as `launch node`.
+    fn node() -> Result<Self> {
+        match std::env::var_os(NODE_PROGRAM) {
+            Some(path) => {
+                let path = PathBuf::from(path);
+                if !path.is_file() {
+                    bail!("{NODE_PROGRAM}={} is not a file", path.display());
+                }
+                Ok(Self {
+                    path,
+                    args: Vec::new(),
+                })
+            }
+            None => Self::role("node"),
+        }
+    }
+
+    fn command(&self) -> Command {
+        let mut c = Command::new(&self.path);
+        c.args(&self.args);
+        c
+    }
+}
+
+/// The environment variable that names another node executable.
+const NODE_PROGRAM: &str = "ARMADA_NODE_PROGRAM";
 
 fn pipe_reader(
     name: String,
@@ -163,8 +196,9 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options();
     options.validate()?;
-    let coordinator_bin = binary("coordinator")?;
-    let node_bin = binary("subsystem-node")?;
+    crate::common::prepare_output_dir(&args.out)?;
+    let coordinator_program = Program::role("coordinator")?;
+    let node_program = Program::node()?;
     let run = RunId::fresh();
     let max_restarts = args.reliability.restart;
     let mut names: Vec<String> = (1..=problem.arm_count())
@@ -193,7 +227,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     info!(run = %run, nodes = ?names, "starting the processes of the run");
     let mut procs: Vec<Proc> = Vec::new();
     let spawned = (|| -> Result<()> {
-        let mut c = Command::new(&coordinator_bin);
+        let mut c = coordinator_program.command();
         // Every coordination setting in one JSON argument: no flag mapping to keep in step
         // with the methods.
         let json = serde_json::to_string(&options).context("encoding the coordination options")?;
@@ -210,7 +244,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         }
         procs.push(spawn("coordinator", c, 0, &tx)?);
         for name in &names {
-            let c = node_command(&node_bin, &run, name, &rust_log, 0);
+            let c = node_command(&node_program, &run, name, &rust_log, 0);
             let index = procs.len();
             procs.push(spawn(name, c, index, &tx)?);
         }
@@ -218,7 +252,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     })();
 
     let mut respawn = Respawn {
-        node_bin: node_bin.clone(),
+        node_program: node_program.clone(),
         run: run.clone(),
         rust_log: rust_log.clone(),
         max: max_restarts,
@@ -259,7 +293,8 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
             )
         });
     if let Some(sig) = interrupted {
-        bail!("interrupted by signal {sig}; stopped every process of run {run}");
+        eprintln!("launch: interrupted by signal {sig}; stopped every process of run {run}");
+        return Ok(ExitCode::from(128 + u8::try_from(sig).unwrap_or(0)));
     }
     let code = coordinator.status.and_then(|s| s.code());
     match code {
@@ -299,13 +334,13 @@ fn read_result(path: &Path) -> Result<RunResult> {
 
 /// The command of node `name`; `incarnation` counts its restarts.
 fn node_command(
-    node_bin: &Path,
+    program: &Program,
     run: &RunId,
     name: &str,
     rust_log: &str,
     incarnation: u32,
 ) -> Command {
-    let mut c = Command::new(node_bin);
+    let mut c = program.command();
     c.env("ARMADA_RUN", run.as_str())
         .env("ARMADA_SUBSYSTEM", name)
         .env("ARMADA_INCARNATION", incarnation.to_string())
@@ -316,7 +351,7 @@ fn node_command(
 /// What the supervisor needs to respawn dead nodes.
 #[derive(Debug)]
 struct Respawn {
-    node_bin: PathBuf,
+    node_program: Program,
     run: RunId,
     rust_log: String,
     /// Restarts allowed per node.
@@ -341,7 +376,7 @@ impl Respawn {
         let old_pid = procs[i].child.id();
         self.used[i] += 1;
         let c = node_command(
-            &self.node_bin,
+            &self.node_program,
             &self.run,
             &name,
             &self.rust_log,

@@ -1325,13 +1325,14 @@ impl CoordinatorLink {
 // ---------------------------------------------------------------------------------------
 // Node side.
 
-/// What a node's wait produced.
+/// What a node's wait produced; `P` is the received request (shared memory here, other
+/// links hold their own).
 #[derive(Debug)]
-pub enum NodeEvent {
+pub enum NodeEvent<P = ReceivedPrediction> {
     /// A control message. The link remembers the nonce of a `Setup` for its own subsystem.
     Control(ControlToNode),
     /// A prediction (still to be checked with [`NodeLink::decode`]).
-    Prediction(ReceivedPrediction),
+    Prediction(P),
     /// The coordinator's process died.
     CoordinatorDied,
     /// SIGINT or SIGTERM arrived.

@@ -37,6 +37,34 @@ pub enum Error {
     /// An input holds NaN or an infinite number.
     #[error("non-finite number in {0}")]
     NonFinite(String),
+    /// The node's link to the coordinator failed while it `what` (waited, received or
+    /// sent): the source says how.
+    #[cfg(feature = "node")]
+    #[error("{what}")]
+    Link {
+        /// What the node was doing.
+        what: String,
+        /// The transport's error.
+        source: protocol::ProtocolError,
+    },
+    /// `Setup` cannot be used: its settings or scenario do not decode, or the scenario
+    /// has no such subsystem.
+    #[cfg(feature = "node")]
+    #[error("Setup: {0}")]
+    Setup(String),
+    /// The coordinator is gone: its process died, or it sent nothing for the idle time.
+    #[cfg(feature = "node")]
+    #[error("{0}")]
+    CoordinatorGone(String),
+    /// The local computation of a round failed (the coordinator was told).
+    #[cfg(feature = "node")]
+    #[error("local computation of round {round}")]
+    Round {
+        /// The round.
+        round: u64,
+        /// What the local problem said.
+        source: Box<Error>,
+    },
 }
 
 /// Result alias of the numerical core.

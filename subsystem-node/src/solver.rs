@@ -43,31 +43,6 @@ pub enum SolveStatus {
     Diverged,
 }
 
-impl SolveStatus {
-    /// Stable numeric code (used on the wire).
-    pub fn code(self) -> u32 {
-        match self {
-            Self::Converged => 0,
-            Self::MaxIterations => 1,
-            Self::MaxTime => 2,
-            Self::Stalled => 3,
-            Self::Diverged => 4,
-        }
-    }
-
-    /// Inverse of [`Self::code`].
-    pub fn from_code(code: u32) -> Option<Self> {
-        Some(match code {
-            0 => Self::Converged,
-            1 => Self::MaxIterations,
-            2 => Self::MaxTime,
-            3 => Self::Stalled,
-            4 => Self::Diverged,
-            _ => return None,
-        })
-    }
-}
-
 /// Which first-level algorithm solves a cluster problem.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -521,7 +521,7 @@ fn fifty_bad_scenario_files_and_command_lines() {
         ),
         ("subsystem-node", &["--run", "r1"], &[], 1, "--subsystem"),
         (
-            "subsystem-node",
+            "armada-fault-node",
             &["--run", "r1", "--subsystem", "arm-1"],
             &[("ARMADA_FAULT", "arm-1=explode")],
             1,

@@ -1,6 +1,6 @@
 //! Reliability with the real binaries: nodes that crash, hang, ignore SIGTERM, send garbage
-//! or a foreign nonce (the test-only `ARMADA_FAULT` hook of `subsystem-node`, see its
-//! `fault` module), a run id already in use, a run SIGKILLed as a whole, `launch clean`, and
+//! or a foreign nonce (`ARMADA_FAULT`, read by the test build of the node,
+//! `armada-fault-node`, see `armada_tests::fault`), a run id already in use, a run SIGKILLed as a whole, `launch clean`, and
 //! `launch run --restart`.
 //!
 //! Every wait has a deadline; the [`Fixture`] kills children on drop and removes the runs'

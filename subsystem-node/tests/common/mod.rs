@@ -2,8 +2,11 @@
 //! helpers.
 #![allow(dead_code)]
 
+use subsystem_node::local::{LocalKind, Subsystem};
 use subsystem_node::model::Problem;
+use subsystem_node::ocp::Ocp;
 use subsystem_node::scenario::{builtin, Scenario};
+use subsystem_node::sweep::Cluster;
 
 /// SplitMix64: deterministic, seedable, good enough for test inputs.
 pub struct Rng(pub u64);
@@ -55,4 +58,79 @@ pub fn rel_err(a: &[f64], b: &[f64], floor: f64) -> f64 {
         .zip(b)
         .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
         / scale
+}
+
+/// Consistent predictions of the coupled model at the initial guess, for `subsystem`.
+pub fn predictions(p: &Problem, subsystem: Subsystem, kind: LocalKind) -> (Vec<f64>, Vec<f64>) {
+    let guess: Vec<f64> = p
+        .scenario
+        .initial_guess()
+        .iter()
+        .flat_map(|g| (0..p.intervals).flat_map(move |_| *g))
+        .collect();
+    let mut c = Ocp::new(p, Cluster::coupled(p));
+    c.gradient(&guess);
+    let sw = c.sweep();
+    let na = p.arm_count();
+    let seq = 2 * p.samples();
+    let beta: Vec<Vec<f64>> = (0..na)
+        .map(|a| sw.input_sensitivity(a).iter().map(|v| -v).collect())
+        .collect();
+    match (subsystem, kind) {
+        (Subsystem::Arm(i), LocalKind::ObjectAware) => {
+            let kbar = subsystem_node::local::stiffness_without(p, Some(i));
+            let det = kbar[0][0] * kbar[1][1] - kbar[0][1] * kbar[1][0];
+            let inv = [
+                [kbar[1][1] / det, -kbar[0][1] / det],
+                [-kbar[1][0] / det, kbar[0][0] / det],
+            ];
+            let mut zb = vec![0.0; seq];
+            let mut bs = vec![0.0; seq];
+            for j in (0..na).filter(|&j| j != i) {
+                let k = p.arms[j].stiffness;
+                let z = sw.arm_positions(j);
+                for n in 0..p.samples() {
+                    let f = [
+                        k[0][0] * z[2 * n] + k[0][1] * z[2 * n + 1],
+                        k[1][0] * z[2 * n] + k[1][1] * z[2 * n + 1],
+                    ];
+                    zb[2 * n] += inv[0][0] * f[0] + inv[0][1] * f[1];
+                    zb[2 * n + 1] += inv[1][0] * f[0] + inv[1][1] * f[1];
+                }
+                for (b, v) in bs.iter_mut().zip(&beta[j]) {
+                    *b += v;
+                }
+            }
+            (zb, bs)
+        }
+        (Subsystem::Arm(i), LocalKind::PriceOnly) => {
+            let k = p.arms[i].stiffness;
+            let beta_o = sw
+                .anchor_sensitivity()
+                .chunks_exact(2)
+                .flat_map(|s| {
+                    [
+                        -(k[0][0] * s[0] + k[0][1] * s[1]),
+                        -(k[1][0] * s[0] + k[1][1] * s[1]),
+                    ]
+                })
+                .collect();
+            (sw.object_positions().to_vec(), beta_o)
+        }
+        (Subsystem::Object, _) => {
+            let mut a = vec![0.0; seq];
+            for j in 0..na {
+                let k = p.arms[j].stiffness;
+                let z = sw.arm_positions(j);
+                for n in 0..p.samples() {
+                    a[2 * n] += k[0][0] * z[2 * n] + k[0][1] * z[2 * n + 1];
+                    a[2 * n + 1] += k[1][0] * z[2 * n] + k[1][1] * z[2 * n + 1];
+                }
+            }
+            (
+                a,
+                (0..seq).map(|i| beta.iter().map(|b| b[i]).sum()).collect(),
+            )
+        }
+    }
 }

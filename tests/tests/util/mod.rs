@@ -72,6 +72,36 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// The variable that tells the test build of the node what goes wrong.
+pub const FAULT: &str = "ARMADA_FAULT";
+/// The test build of the node that reads [`FAULT`] (`armada_tests::fault`).
+pub const FAULT_NODE: &str = "armada-fault-node";
+
+/// Where `env` sets [`FAULT`], makes `launch` start [`FAULT_NODE`] for its nodes (the
+/// product's own node has no fault injection).
+pub fn with_fault_node(c: &mut Command, env: &[(&str, &str)]) {
+    if env.iter().any(|(k, _)| *k == FAULT) {
+        c.env("ARMADA_NODE_PROGRAM", bin(FAULT_NODE));
+    }
+}
+
+/// Whether a test's prerequisite (`what`) is `available`. When it is not, the test must
+/// be skipped: this says so loudly, with `how_to_get` it, and returns `false`; but where
+/// `ARMADA_REQUIRE_ALL=1` (CI sets it) a missing prerequisite fails the test instead, so
+/// that nothing is skipped there unnoticed.
+pub fn prerequisite(what: &str, available: bool, how_to_get: &str) -> bool {
+    if available {
+        return true;
+    }
+    let required = std::env::var("ARMADA_REQUIRE_ALL").is_ok_and(|v| v == "1");
+    assert!(
+        !required,
+        "{what} is not available ({how_to_get}), and ARMADA_REQUIRE_ALL=1 forbids skipping"
+    );
+    eprintln!("SKIPPED: {what} is not available; install {how_to_get} to run this test");
+    false
+}
+
 /// A fresh, unique run id.
 pub fn fresh_run() -> RunId {
     RunId::fresh()
@@ -289,9 +319,15 @@ impl Fixture {
         self.spawn(subsystem, c)
     }
 
-    /// `subsystem-node` for `subsystem` of `run` with extra environment (e.g. `ARMADA_FAULT`).
+    /// `subsystem-node` for `subsystem` of `run` with extra environment; with
+    /// `ARMADA_FAULT` the test build of the node that reads it (`armada-fault-node`).
     pub fn node_with(&mut self, run: &RunId, subsystem: &str, env: &[(&str, &str)]) -> usize {
-        let mut c = Command::new(bin("subsystem-node"));
+        let program = if env.iter().any(|(k, _)| *k == FAULT) {
+            FAULT_NODE
+        } else {
+            "subsystem-node"
+        };
+        let mut c = Command::new(bin(program));
         c.env("ARMADA_RUN", run.as_str())
             .env("ARMADA_SUBSYSTEM", subsystem)
             .env("RUST_LOG", "info");
@@ -319,6 +355,7 @@ impl Fixture {
         for (k, v) in env {
             c.env(k, v);
         }
+        with_fault_node(&mut c, env);
         self.spawn(name, c)
     }
 
