@@ -146,7 +146,7 @@ fn without_degenerate_polylines(svg: &str) -> String {
 }
 
 /// The PNG of an SVG drawing of `size` px, its text set in the embedded font.
-fn rasterise(svg: &str, size: (u32, u32)) -> Result<Vec<u8>> {
+pub(crate) fn rasterise(svg: &str, size: (u32, u32)) -> Result<Vec<u8>> {
     let mut options = resvg::usvg::Options::default();
     {
         let fonts = options.fontdb_mut();

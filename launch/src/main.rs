@@ -9,6 +9,7 @@ mod cli;
 mod common;
 mod compare;
 mod figures;
+mod motion;
 mod outputs;
 mod processes;
 mod progress;

@@ -7,7 +7,8 @@
 //! - `centralized_trajectory.csv`: the centralised solution, same columns (beside a
 //!   hierarchical run);
 //! - `history.csv`: one row per coordination iteration;
-//! - the figures of [`crate::figures`], SVG and PNG.
+//! - the figures of [`crate::figures`], SVG and PNG;
+//! - the picture of the robot moving, [`crate::motion`]: SVG, PNG and an HTML animation.
 //!
 //! Columns carry their units in their names (`_rad`, `_rad_s`, `_Nm`, `_m`, `_m_s`,
 //! `_N`). Torques are defined on the intervals `j = 0 .. Nf-1`: their cells are empty in
@@ -80,6 +81,12 @@ pub fn write_all(
         title: format!("{} · {}", result.scenario, result.method),
     };
     files.extend(figures::write_all(&data, dir)?);
+    files.extend(crate::motion::write_run(
+        problem,
+        &result.method,
+        &data,
+        dir,
+    )?);
     Ok(files)
 }
 
