@@ -143,6 +143,82 @@ fn check_png(path: &Path) {
     );
 }
 
+/// The picture of the robot in `dir`: `motion.svg` parses, with six instants, each with
+/// one group per answer (`labels`, in order) holding one group per arm (links through
+/// base, elbow and end effector, a spring, two joints) and the load; `motion.png` decodes;
+/// `motion.html` holds its drawing and script inline and refers to nothing outside itself.
+fn check_motion(dir: &Path, labels: &[&str], arms: usize) {
+    let path = dir.join("motion.svg");
+    check_svg(&path);
+    let text = read(&path);
+    let doc = roxmltree::Document::parse(&text).expect("motion.svg is XML");
+    let group =
+        |n: &roxmltree::Node, c: &str| n.has_tag_name("g") && n.attribute("class") == Some(c);
+    let panels: Vec<_> = doc.descendants().filter(|n| group(n, "panel")).collect();
+    assert_eq!(panels.len(), 6, "six instants");
+    for panel in &panels {
+        let answers: Vec<_> = panel.children().filter(|n| group(n, "answer")).collect();
+        let got: Vec<_> = answers
+            .iter()
+            .map(|a| a.attribute("data-label").unwrap_or(""))
+            .collect();
+        assert_eq!(
+            got,
+            labels,
+            "the answers drawn at t = {:?}",
+            panel.attribute("data-time")
+        );
+        for a in &answers {
+            let drawn: Vec<_> = a.children().filter(|n| group(n, "arm")).collect();
+            assert_eq!(
+                drawn.len(),
+                arms,
+                "{:?}: one group per arm",
+                a.attribute("data-label")
+            );
+            for arm in drawn {
+                let has = |class: &str| {
+                    arm.children()
+                        .filter(|n| n.attribute("class") == Some(class))
+                        .count()
+                };
+                assert_eq!(
+                    (has("links"), has("spring"), has("elbow"), has("hand")),
+                    (1, 1, 1, 1)
+                );
+                let links = arm
+                    .children()
+                    .find(|n| n.attribute("class") == Some("links"))
+                    .expect("links");
+                assert_eq!(
+                    links.attribute("points").map(|p| p.split(' ').count()),
+                    Some(3)
+                );
+            }
+            assert_eq!(
+                a.children()
+                    .filter(|n| n.attribute("class") == Some("load"))
+                    .count(),
+                1
+            );
+        }
+    }
+    check_png(&dir.join("motion.png"));
+    let html = read(&dir.join("motion.html"));
+    for needle in ["http://", "https://", "src=", "<link", "url(", "@import"] {
+        assert!(
+            !html.contains(needle),
+            "motion.html refers outside itself: {needle:?}"
+        );
+    }
+    assert!(html.contains("<svg id=\"motion\"") && html.contains("<script>"));
+    assert_eq!(
+        html.matches("class=\"arm\"").count(),
+        arms * (labels.len() + 1),
+        "every answer's arms and the pose at t = 0"
+    );
+}
+
 /// Every output of a hierarchical run in `dir` exists and parses, and agrees with
 /// `result.json`.
 fn check_outputs(dir: &Path) -> Value {
@@ -152,6 +228,8 @@ fn check_outputs(dir: &Path) -> Value {
         check_png(&dir.join(format!("{f}.png")));
     }
     let arms = r["arm_angles"].as_array().expect("arm_angles").len();
+    let method = format!("hierarchical ({})", r["method"].as_str().expect("method"));
+    check_motion(dir, &[&method, "centralised"], arms);
     let grid = r["object_positions"].as_array().expect("positions").len();
     let nf = r["motor_torques"][0]
         .as_array()
@@ -331,15 +409,21 @@ fn check_summary(stdout: &str, r: &Value, dir: &Path) {
     // Where the files are, every one named.
     let wrote = summary_field(stdout, "wrote");
     assert_eq!(Path::new(wrote.trim_end_matches('/')), dir);
-    for f in ["result.json", "trajectory.csv", "history.csv"]
-        .into_iter()
-        .map(String::from)
-        .chain(
-            FIGURES
-                .iter()
-                .flat_map(|f| [format!("{f}.svg"), format!("{f}.png")]),
-        )
-    {
+    for f in [
+        "result.json",
+        "trajectory.csv",
+        "history.csv",
+        "motion.svg",
+        "motion.png",
+        "motion.html",
+    ]
+    .into_iter()
+    .map(String::from)
+    .chain(
+        FIGURES
+            .iter()
+            .flat_map(|f| [format!("{f}.svg"), format!("{f}.png")]),
+    ) {
         assert!(stdout.contains(&f), "summary names {f}:\n{stdout}");
     }
 }
@@ -481,6 +565,7 @@ fn centralized_writes_its_trajectory_and_figures() {
         check_svg(&dir.join(format!("{f}.svg")));
         check_png(&dir.join(format!("{f}.png")));
     }
+    check_motion(&dir, &["centralised"], 2);
     // No coordination: no history, no convergence figure.
     assert!(!dir.join("convergence.png").exists());
     assert!(!dir.join("history.csv").exists());
