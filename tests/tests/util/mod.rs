@@ -85,23 +85,6 @@ pub fn with_fault_node(c: &mut Command, env: &[(&str, &str)]) {
     }
 }
 
-/// Whether a test's prerequisite (`what`) is `available`. When it is not, the test must
-/// be skipped: this says so loudly, with `how_to_get` it, and returns `false`; but where
-/// `ARMADA_REQUIRE_ALL=1` (CI sets it) a missing prerequisite fails the test instead, so
-/// that nothing is skipped there unnoticed.
-pub fn prerequisite(what: &str, available: bool, how_to_get: &str) -> bool {
-    if available {
-        return true;
-    }
-    let required = std::env::var("ARMADA_REQUIRE_ALL").is_ok_and(|v| v == "1");
-    assert!(
-        !required,
-        "{what} is not available ({how_to_get}), and ARMADA_REQUIRE_ALL=1 forbids skipping"
-    );
-    eprintln!("SKIPPED: {what} is not available; install {how_to_get} to run this test");
-    false
-}
-
 /// A fresh, unique run id.
 pub fn fresh_run() -> RunId {
     RunId::fresh()
@@ -471,4 +454,34 @@ pub fn logged_run(output: &str) -> Option<RunId> {
         .take_while(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
         .collect();
     RunId::new(&id).ok()
+}
+
+/// Whether a test's prerequisite (a program such as Chromium, root, network namespaces)
+/// is `available`. Without it the test prints a loud `SKIPPED` line saying what is
+/// missing and `how_to_get` it, and the caller returns (the test passes); with
+/// `ARMADA_REQUIRE_ALL=1` in the environment (as CI sets it), a missing prerequisite
+/// fails the test instead.
+pub fn prerequisite(what: &str, available: bool, how_to_get: &str) -> bool {
+    if available {
+        return true;
+    }
+    let required = std::env::var("ARMADA_REQUIRE_ALL").is_ok_and(|v| v == "1");
+    assert!(
+        !required,
+        "{what} is missing and ARMADA_REQUIRE_ALL=1 requires it: {how_to_get}"
+    );
+    eprintln!(
+        "SKIPPED: {what} is missing ({how_to_get}); set ARMADA_REQUIRE_ALL=1 to fail instead"
+    );
+    false
+}
+
+/// The first of `names` found as an executable file on `PATH`, else the first of
+/// `fallbacks` that exists.
+pub fn find_program(names: &[&str], fallbacks: &[&str]) -> Option<PathBuf> {
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    let on_path = std::env::split_paths(&path)
+        .flat_map(|dir| names.iter().map(move |n| dir.join(n)))
+        .find(|p| p.is_file());
+    on_path.or_else(|| fallbacks.iter().map(PathBuf::from).find(|p| p.is_file()))
 }
