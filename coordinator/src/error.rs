@@ -45,7 +45,63 @@ pub enum Error {
         /// Why.
         reason: String,
     },
+    /// The resource guard: a run over processes would start more subsystem processes (one
+    /// per arm and one for the object) than one machine may run.
+    #[error(
+        "scenario field `arm`: {arms} arms need {count} subsystem processes, more than the {limit} one machine may run (raise the limit with --max-processes, or run with --transport in-process); nothing was started"
+    )]
+    TooManyProcesses {
+        /// Subsystem processes the run would start.
+        count: usize,
+        /// Arms of the scenario.
+        arms: usize,
+        /// The limit.
+        limit: usize,
+    },
+    /// The resource guard: what the run's processes would hold at once exceeds the
+    /// machine's available memory.
+    #[error("{0}")]
+    OutOfMemory(Box<MemoryShortfall>),
 }
 
 /// Result alias of the coordinator library.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+/// What [`Error::OutOfMemory`] says: the run's estimate against the machine, the largest
+/// process and its largest part, and the scenario fields that part grows with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MemoryShortfall {
+    /// The estimate of the whole run, for a person (`49.5 TiB`).
+    pub needed: String,
+    /// The machine's available memory, for a person.
+    pub available: String,
+    /// The process that needs the most.
+    pub process: String,
+    /// Its estimate.
+    pub process_needs: String,
+    /// Its largest part.
+    pub part: String,
+    /// That part's estimate.
+    pub part_needs: String,
+    /// The scenario fields the part grows with.
+    pub fields: String,
+    /// The scenario's sizes (`horizon.intervals = 10, horizon.substeps = 20, 2 arms`).
+    pub sizes: String,
+}
+
+impl std::fmt::Display for MemoryShortfall {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the run needs an estimated {} of memory at once but the machine has {} available (MemAvailable); its largest process, {}, needs {}, most of it for {} ({}, growing with {}; {}); nothing was started",
+            self.needed,
+            self.available,
+            self.process,
+            self.process_needs,
+            self.part,
+            self.part_needs,
+            self.fields,
+            self.sizes
+        )
+    }
+}

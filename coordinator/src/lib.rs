@@ -6,7 +6,9 @@ pub mod centralized;
 pub mod cli;
 pub mod coordination;
 pub mod error;
+pub mod machine;
 pub mod report;
+pub mod resources;
 pub mod transport;
 
 pub use error::{Error, Result};

@@ -19,6 +19,7 @@ use clap::Parser;
 use coordinator::centralized::{default_options, solve_centralized};
 use coordinator::coordination::{coordinate, CoordinationOptions};
 use coordinator::report::{peak_rss_kb, ProcessInfo, RunResult};
+use coordinator::resources::Placement;
 use coordinator::transport::Transport;
 use protocol::ipc::{live_nodes, remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
 use protocol::{ProtocolError, RunId};
@@ -143,6 +144,7 @@ fn run(args: &Args) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options()?;
     options.validate()?;
+    coordinator::machine::guard(&scenario, &options, Placement::Coordinator, usize::MAX)?;
     let scenario_toml = scenario
         .to_toml()
         .context("cannot write the scenario for the nodes")?;

@@ -55,6 +55,19 @@ pub struct ProcessInfo {
     pub setup_seconds: Option<f64>,
 }
 
+impl ProcessInfo {
+    /// This process, named `name`, with its peak resident memory so far (for runs in
+    /// one process: `launch centralized`, `launch run --transport in-process`).
+    pub fn this_process(name: &str) -> Self {
+        Self {
+            name: name.into(),
+            pid: std::process::id(),
+            peak_rss_kb: peak_rss_kb(None),
+            setup_seconds: None,
+        }
+    }
+}
+
 /// Peak resident memory (`VmHWM`, kB) of process `pid` (`None` for this process), read
 /// from `/proc`; `None` where that is not available.
 pub fn peak_rss_kb(pid: Option<u32>) -> Option<u64> {

@@ -7,7 +7,8 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use coordinator::centralized::{default_options, gradient_options, solve_centralized};
 use coordinator::coordination::{coordinate, CoordinationOptions};
-use coordinator::report::RunResult;
+use coordinator::report::{ProcessInfo, RunResult};
+use coordinator::resources::Placement;
 use coordinator::transport::InProcess;
 use subsystem_node::local::default_options as local_options;
 use subsystem_node::model::Problem;
@@ -82,6 +83,8 @@ pub struct RunArgs {
     pub progress: crate::progress::ProgressArg,
     #[command(flatten)]
     pub reliability: crate::processes::ReliabilityArgs,
+    #[command(flatten)]
+    pub guard: crate::guard::GuardArgs,
     /// Benchmarking only: the nodes answer with zeros at once (the floor of a round).
     #[arg(long, hide = true)]
     pub trivial_nodes: bool,
@@ -131,6 +134,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
 
 fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
     let scenario = load_scenario(&args.scenario)?;
+    coordinator::machine::guard(&scenario, &Default::default(), Placement::Centralized, 0)?;
     let problem = Problem::new(&scenario);
     let mut options = match args.gradient_step {
         Some(step) => gradient_options(step, 1e-12, 100_000),
@@ -140,7 +144,8 @@ fn centralized(args: CentralizedArgs, quiet: bool) -> Result<ExitCode> {
         options.max_iterations = m;
     }
     let solution = solve_centralized(&problem, None, &options).context("centralised solve")?;
-    let result = RunResult::from_centralized(&problem, &solution);
+    let mut result = RunResult::from_centralized(&problem, &solution);
+    result.processes.push(ProcessInfo::this_process("launch"));
     write_output(&args.out, "result.json", &result.to_json())?;
     let files = crate::outputs::write_all(&result, &problem, None, &args.out)?;
     if !quiet {
@@ -207,12 +212,14 @@ fn run_in_process(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options();
     options.validate()?;
+    coordinator::machine::guard(&scenario, &options, Placement::InProcess, 0)?;
     let kind = options.method.local_kind();
     let mut transport = InProcess::new(&problem, kind, local_options(kind))?;
     let result = coordinate(&problem, &mut transport, &options)?;
     let central = solve_centralized(&problem, None, &default_options())?;
-    let report =
+    let mut report =
         RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
+    report.processes.push(ProcessInfo::this_process("launch"));
     let path = write_output(&args.out, "result.json", &report.to_json())?;
     crate::outputs::finish(&report, &path, &problem, options.tolerance, quiet)?;
     Ok(if report.converged {

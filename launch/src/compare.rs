@@ -87,6 +87,12 @@ fn label(method: &Method, plain: bool) -> String {
 
 /// Runs the comparison.
 pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
+    // Every scenario is loaded and sized before any is solved.
+    for name in &args.scenarios {
+        let options = coordinator::coordination::CoordinationOptions::default();
+        let placement = coordinator::resources::Placement::InProcess;
+        coordinator::machine::guard(&load_scenario(name)?, &options, placement, 0)?;
+    }
     let mut rows = Vec::new();
     for name in &args.scenarios {
         let scenario = load_scenario(name)?;

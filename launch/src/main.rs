@@ -9,6 +9,7 @@ mod cli;
 mod common;
 mod compare;
 mod figures;
+mod guard;
 mod outputs;
 mod processes;
 mod progress;

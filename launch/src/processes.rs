@@ -163,6 +163,8 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options();
     options.validate()?;
+    let placement = coordinator::resources::Placement::Processes;
+    coordinator::machine::guard(&scenario, &options, placement, args.guard.max_processes)?;
     let coordinator_bin = binary("coordinator")?;
     let node_bin = binary("subsystem-node")?;
     let run = RunId::fresh();

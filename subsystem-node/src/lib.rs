@@ -7,6 +7,7 @@ pub mod scenario;
 
 pub use error::{Error, Result};
 pub mod local;
+pub mod memory;
 pub mod model;
 pub mod ocp;
 pub mod scalar;

@@ -10,10 +10,18 @@ use super::types::{
 };
 use crate::error::{Error, Result};
 
-/// Most arms a scenario may have (a clear error rather than memory exhaustion).
+/// Most arms a scenario may have: what a scenario can describe. Whether a run of it fits
+/// is the resource guard's to say, before any work: its processes against the machine's
+/// available memory ([`crate::memory`]) and, over processes, one process per arm against
+/// the launcher's process limit (128 by default).
 pub const MAX_ARMS: usize = 1000;
 
-/// Most integration grid points per subsystem, `intervals * substeps`.
+/// Most integration grid points per subsystem, `intervals * substeps`: a bound on what
+/// loading a scenario allocates before the resource guard runs (the problem's two
+/// references, 32 bytes per sample, at most 128 MiB here), so that the guard's estimate
+/// ([`crate::memory`]) is what refuses, with the estimate and the field, a valid scenario
+/// too large for the machine: at this limit one arm's sweeps alone need about 19 GB, and
+/// its dense matrices grow with `intervals^2` on top.
 pub const MAX_GRID_POINTS: usize = 1_000_000;
 
 /// Relative tolerance of the stiffness symmetry check: `|K12 - K21| <= tol * |K|`, with
