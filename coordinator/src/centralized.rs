@@ -56,6 +56,11 @@ pub struct CentralizedSolution {
     /// Hessian eigenvalues at the solution (when it was formed: up to
     /// [`CONDITIONING_LIMIT`] decisions).
     pub conditioning: Option<Conditioning>,
+    /// Whether the Hessian at the solution is positive definite (a strict local minimum):
+    /// from its eigenvalues up to [`CONDITIONING_LIMIT`] decisions, by a Cholesky
+    /// factorisation above (see [`second_order`]); `None` where the solve ended on
+    /// non-finite numbers.
+    pub positive_definite: Option<bool>,
     /// Wall time of the whole call (s).
     pub seconds: f64,
 }
@@ -106,14 +111,39 @@ pub fn initial_guess(problem: &Problem) -> Vec<f64> {
 /// Hessian eigenvalue range of the coupled problem at `tau` (the Hessian formed on up
 /// to two threads: at ring-64, 1280 decisions, it is most of a run's centralised time).
 pub fn conditioning(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> Conditioning {
-    let mut h = DMatrix::zeros(0, 0);
-    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    ocp.hessian_parallel(problem, tau, &mut h, threads);
-    let eig = h.symmetric_eigenvalues();
+    let eig = coupled_hessian(problem, ocp, tau).symmetric_eigenvalues();
     Conditioning {
         min_eigenvalue: eig.min(),
         max_eigenvalue: eig.max(),
     }
+}
+
+/// The exact Hessian of the coupled problem at `tau` (on up to two threads).
+fn coupled_hessian(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> DMatrix<f64> {
+    let mut h = DMatrix::zeros(0, 0);
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    ocp.hessian_parallel(problem, tau, &mut h, threads);
+    h
+}
+
+/// The second-order check at `tau`, at every size: up to [`CONDITIONING_LIMIT`]
+/// decisions the Hessian's eigenvalue range (positive definite when the smallest is
+/// positive); above, whether a Cholesky factorisation of it exists (no eigenvalues, no
+/// copy of the matrix). A Hessian with a non-finite entry is not positive definite.
+pub fn second_order(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> (Option<Conditioning>, bool) {
+    if tau.len() <= CONDITIONING_LIMIT {
+        let c = conditioning(problem, ocp, tau);
+        (Some(c), c.positive_definite())
+    } else {
+        (None, positive_definite_by_cholesky(problem, ocp, tau))
+    }
+}
+
+/// Whether the coupled problem's Hessian at `tau` has a Cholesky factorisation (and
+/// only finite entries): the check of [`second_order`] above [`CONDITIONING_LIMIT`].
+pub fn positive_definite_by_cholesky(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> bool {
+    let h = coupled_hessian(problem, ocp, tau);
+    h.iter().all(|v| v.is_finite()) && h.cholesky().is_some()
 }
 
 /// Solves the centralised problem from `start` (the SPEC initial guess if `None`).
@@ -130,8 +160,12 @@ pub fn solve_centralized(
     let mut ocp = Ocp::new(problem, Cluster::coupled(problem));
     ocp.check(&tau)?;
     let report = solve(problem, &mut ocp, &mut tau, options);
-    let conditioning = (tau.len() <= CONDITIONING_LIMIT && report.cost.is_finite())
-        .then(|| conditioning(problem, &mut ocp, &tau));
+    let (conditioning, positive_definite) = if report.cost.is_finite() {
+        let (c, pd) = second_order(problem, &mut ocp, &tau);
+        (c, Some(pd))
+    } else {
+        (None, None)
+    };
     let (cost, trajectory) = coupled_trajectory(problem, &tau)?;
     Ok(CentralizedSolution {
         torques: tau,
@@ -139,6 +173,7 @@ pub fn solve_centralized(
         cost,
         trajectory,
         conditioning,
+        positive_definite,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
@@ -157,16 +192,20 @@ pub struct Verification {
     pub max_torque_change: f64,
     /// Hessian eigenvalues where it ended (up to [`CONDITIONING_LIMIT`] decisions).
     pub conditioning: Option<Conditioning>,
+    /// Whether the Hessian where it ended is positive definite, at every size (see
+    /// [`second_order`]; `None`: not checked, written by an older version).
+    #[serde(default)]
+    pub positive_definite: Option<bool>,
 }
 
 impl Verification {
     /// Whether the given torques are a strict local minimum of the centralised problem
-    /// to `tolerance` (N m): the solve converged without moving them, and the Hessian is
-    /// positive definite where it was formed.
+    /// to `tolerance` (N m): the solve converged without moving them, and the Hessian
+    /// there is positive definite (checked at every size; unchecked is no minimum).
     pub fn is_local_minimum(&self, tolerance: f64) -> bool {
         self.status == SolveStatus::Converged
             && self.max_torque_change <= tolerance
-            && self.conditioning.is_none_or(|c| c.positive_definite())
+            && self.positive_definite == Some(true)
     }
 }
 
@@ -187,5 +226,6 @@ pub fn verify(problem: &Problem, torques: &[f64]) -> subsystem_node::Result<Veri
         cost: s.cost.total(),
         max_torque_change,
         conditioning: s.conditioning,
+        positive_definite: s.positive_definite,
     })
 }

@@ -95,6 +95,10 @@ pub struct CentralizedSummary {
     pub newton_step: f64,
     /// Hessian eigenvalue range at the solution.
     pub conditioning: Option<Conditioning>,
+    /// Whether the Hessian at the solution is positive definite (checked at every size:
+    /// eigenvalues up to 1280 decisions, a Cholesky factorisation above).
+    #[serde(default)]
+    pub positive_definite: Option<bool>,
     /// Wall time (s).
     pub seconds: f64,
 }
@@ -102,16 +106,34 @@ pub struct CentralizedSummary {
 impl From<&CentralizedSolution> for CentralizedSummary {
     fn from(s: &CentralizedSolution) -> Self {
         Self {
-            status: status_name(&s.report.status),
+            status: centralized_status(s),
             iterations: s.report.iterations,
             cost: s.cost.total(),
             gradient_norm: s.report.gradient_norm,
             newton_step: s.report.last_step,
             conditioning: s.conditioning,
+            positive_definite: s.positive_definite,
             seconds: s.seconds,
         }
     }
 }
+
+/// The status of a centralised solve: the solver's, except that a solve that met its
+/// stopping test where the Hessian is not positive definite (a saddle or a degenerate
+/// point, which the paper's gradient method and truncated Newton from a symmetric start can
+/// stop at) is [`NOT_POSITIVE_DEFINITE`], not `converged`.
+pub fn centralized_status(s: &CentralizedSolution) -> String {
+    let status = status_name(&s.report.status);
+    if status == "converged" && s.positive_definite != Some(true) {
+        NOT_POSITIVE_DEFINITE.into()
+    } else {
+        status
+    }
+}
+
+/// The status of a centralised solve that stopped where the Hessian is not positive
+/// definite (see [`centralized_status`]); such a run exits [`EXIT_NOT_CONVERGED`].
+pub const NOT_POSITIVE_DEFINITE: &str = "not_positive_definite";
 
 fn status_name<T: Serialize>(s: &T) -> String {
     serde_json::to_value(s)
@@ -242,22 +264,25 @@ impl RunResult {
     /// The result of a centralised solve.
     pub fn from_centralized(problem: &Problem, s: &CentralizedSolution) -> Self {
         let mut r = Self::base(problem, "centralized", &s.torques, s.cost, &s.trajectory);
-        r.status = status_name(&s.report.status);
+        r.status = centralized_status(s);
         r.converged = r.status == "converged";
-        r.reason = match s.conditioning {
-            Some(c) => format!(
-                "Newton {}: step {:.1e}, gradient {:.1e}; Hessian eigenvalues {:.3e} .. {:.3e}",
-                r.status,
-                s.report.last_step,
-                s.report.gradient_norm,
-                c.min_eigenvalue,
-                c.max_eigenvalue
+        let solver = status_name(&s.report.status);
+        let hessian = match (s.conditioning, s.positive_definite) {
+            (Some(c), _) => format!(
+                "; Hessian eigenvalues {:.3e} .. {:.3e}",
+                c.min_eigenvalue, c.max_eigenvalue
             ),
-            None => format!(
-                "Newton {}: step {:.1e}, gradient {:.1e}",
-                r.status, s.report.last_step, s.report.gradient_norm
-            ),
+            (None, Some(true)) => "; Hessian positive definite (Cholesky)".into(),
+            (None, Some(false)) => "; no Cholesky factorisation of the Hessian".into(),
+            (None, None) => String::new(),
         };
+        r.reason = format!(
+            "Newton {solver}: step {:.1e}, gradient {:.1e}{hessian}",
+            s.report.last_step, s.report.gradient_norm
+        );
+        if r.status == NOT_POSITIVE_DEFINITE {
+            r.reason += ": the Hessian is not positive definite there, a saddle or a degenerate point, not a strict local minimum";
+        }
         r.iterations = s.report.iterations;
         r.centralized = Some(s.into());
         r.wall_seconds = s.seconds;
