@@ -31,7 +31,7 @@ use crate::transport::{Request, RequestKind, Transport};
 
 /// A coordination method (SPEC §7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub enum Method {
     /// Anderson acceleration of the damped fixed-point map.
     Anderson {
@@ -113,6 +113,7 @@ impl Default for Method {
 
 /// Budgets and tolerances of a coordination run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct CoordinationOptions {
     /// The method.
     pub method: Method,
@@ -148,6 +149,7 @@ pub struct CoordinationOptions {
 /// smallest eigenvalue above the stage's weight: every plain local problem is then
 /// convex there by more than the term made it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Continuation {
     /// Weight of the first stage (cost per (N m)^2).
     pub first_weight: f64,
@@ -223,8 +225,13 @@ impl CoordinationOptions {
         if self.max_iterations == 0 {
             return bad("max_iterations", "must be at least 1");
         }
-        if self.max_seconds.is_nan() || self.max_seconds <= 0.0 {
-            return bad("max_seconds", "must be positive");
+        if !(self.max_seconds.is_finite() && self.max_seconds > 0.0) {
+            // Infinity would be no deadline, and JSON (the coordinator's --options-json)
+            // cannot carry it.
+            return bad(
+                "max_seconds",
+                "must be a positive, finite number of seconds",
+            );
         }
         if let Some(c) = self.continuation {
             if !(c.first_weight.is_finite() && c.first_weight > 0.0) {

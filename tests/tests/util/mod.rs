@@ -435,3 +435,21 @@ pub fn logged_run(output: &str) -> Option<RunId> {
         .collect();
     RunId::new(&id).ok()
 }
+
+/// The cross-check of the bad-input tables: for cases `(what, needle, output)`, one
+/// failure for every needle that also occurs in the output of another case. A needle that
+/// an unrelated error matches as well (a word of the temporary path every message
+/// contains, the prefix of every file error) proves nothing about its own case.
+pub fn needles_shared(cases: &[(String, String, String)]) -> Vec<String> {
+    let mut failures = Vec::new();
+    for (i, (what, needle, _)) in cases.iter().enumerate() {
+        for (j, (other, _, output)) in cases.iter().enumerate() {
+            if i != j && output.contains(needle.as_str()) {
+                failures.push(format!(
+                    "{what}: its needle `{needle}` also matches the output of {other}:\n{output}"
+                ));
+            }
+        }
+    }
+    failures
+}
