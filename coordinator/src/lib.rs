@@ -5,19 +5,23 @@
 //! Without default features the crate is that library alone: no iceoryx2, no command line.
 //! The `process` feature (on by default) adds the coordinator process: [`cli`] (the
 //! coordination settings as arguments, shared with `launch`), [`ipc_transport`] (the
-//! [`transport::Transport`] over iceoryx2) and [`process`] (the body of the `coordinator`
-//! binary and of `launch coordinator`).
+//! [`transport::Transport`] over iceoryx2), [`machine`] (what the binaries read of the
+//! machine: the resource guard against its available memory) and [`process`] (the body of
+//! the `coordinator` binary and of `launch coordinator`).
 
 pub mod centralized;
 pub mod coordination;
 pub mod error;
 pub mod report;
+pub mod resources;
 pub mod transport;
 
 #[cfg(feature = "process")]
 pub mod cli;
 #[cfg(feature = "process")]
 pub mod ipc_transport;
+#[cfg(feature = "process")]
+pub mod machine;
 #[cfg(feature = "process")]
 pub mod process;
 

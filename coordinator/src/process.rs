@@ -24,6 +24,7 @@ use crate::centralized::{default_options, solve_centralized};
 use crate::coordination::{coordinate, CoordinationOptions};
 use crate::ipc_transport::{Iceoryx2Transport, RestartPolicy};
 use crate::report::{peak_rss_kb, ProcessInfo, RunResult};
+use crate::resources::Placement;
 use crate::transport::Transport;
 
 /// The log filter of a coordinator process when `RUST_LOG` is unset.
@@ -101,6 +102,7 @@ pub fn run(args: &CoordinatorArgs) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options()?;
     options.validate()?;
+    crate::machine::guard(&scenario, &options, Placement::Coordinator, usize::MAX)?;
     prepare_output_dir(&args.out)?;
     let scenario_toml = scenario
         .to_toml()

@@ -92,6 +92,12 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
         .iter()
         .map(|name| load_scenario(name))
         .collect::<Result<Vec<_>>>()?;
+    // Every scenario is loaded and sized before any is solved.
+    for scenario in &scenarios {
+        let options = coordinator::coordination::CoordinationOptions::default();
+        let placement = coordinator::resources::Placement::InProcess;
+        coordinator::machine::guard(scenario, &options, placement, 0)?;
+    }
     prepare_output_dir(&args.out)?;
     let mut rows = Vec::new();
     for scenario in scenarios {

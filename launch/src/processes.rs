@@ -196,6 +196,8 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options();
     options.validate()?;
+    let placement = coordinator::resources::Placement::Processes;
+    coordinator::machine::guard(&scenario, &options, placement, args.guard.max_processes)?;
     crate::common::prepare_output_dir(&args.out)?;
     let coordinator_program = Program::role("coordinator")?;
     let node_program = Program::node()?;
