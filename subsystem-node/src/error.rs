@@ -18,7 +18,7 @@ pub enum Error {
     #[error("scenario file: {0}")]
     ScenarioParse(String),
     /// No built-in scenario has this name.
-    #[error("unknown scenario `{0}` (built-in: dual-arm, dual-arm-paper, ring-N with N >= 2)")]
+    #[error("unknown scenario `{0}` (built-in: dual-arm, dual-arm-paper, dual-arm-push, ring-N with N >= 2)")]
     UnknownScenario(String),
     /// An input sequence or vector has the wrong length.
     #[error("dimension mismatch in {what}: expected {expected}, got {got}")]

@@ -13,6 +13,9 @@ use subsystem_node::scenario::{
 };
 use subsystem_node::Error;
 
+mod common;
+use common::{check_mutations, Want};
+
 // ---------------------------------------------------------------------------
 // Independent formulas (SPEC §2)
 // ---------------------------------------------------------------------------
@@ -102,9 +105,10 @@ fn spring_force(s: &Scenario) -> [f64; 2] {
 // Round trips and built-ins
 // ---------------------------------------------------------------------------
 
-const ROUND_TRIP: [&str; 6] = [
+const ROUND_TRIP: [&str; 7] = [
     "dual-arm",
     "dual-arm-paper",
+    "dual-arm-push",
     "ring-2",
     "ring-3",
     "ring-4",
@@ -163,6 +167,7 @@ fn builtin_names() {
     for (name, arms) in [
         ("dual-arm", 2),
         ("dual-arm-paper", 2),
+        ("dual-arm-push", 2),
         ("ring-2", 2),
         ("ring-9", 9),
         ("ring-1000", 1000),
@@ -530,14 +535,6 @@ fn replace_nth(text: &str, from: &str, to: &str, n: usize) -> String {
     format!("{}{}{}", &text[..at], to, &text[at + from.len()..])
 }
 
-/// What a mutation must produce.
-enum Want {
-    /// `Error::Scenario` naming exactly this field.
-    Field(&'static str),
-    /// `Error::ScenarioParse` whose message mentions this text.
-    Parse(&'static str),
-}
-
 #[test]
 fn bad_scenarios_name_the_field() {
     use Want::{Field, Parse};
@@ -783,30 +780,7 @@ fn bad_scenarios_name_the_field() {
         ("not TOML", "name = ".to_string(), Parse("line 1")),
     ];
     assert!(cases.len() >= 25);
-    let mut failures = Vec::new();
-    for (label, text, want) in &cases {
-        assert_ne!(text, &base, "{label}: the mutation changed nothing");
-        let result = parse_scenario(text);
-        let ok = match (want, &result) {
-            (Field(field), Err(Error::Scenario { field: got, .. })) => got == field,
-            (Parse(needle), Err(Error::ScenarioParse(message))) => message.contains(needle),
-            _ => false,
-        };
-        if !ok {
-            let wanted = match want {
-                Field(f) => format!("Scenario error on `{f}`"),
-                Parse(p) => format!("parse error mentioning `{p}`"),
-            };
-            failures.push(format!("{label}: want {wanted}, got {result:?}"));
-        }
-    }
-    assert!(
-        failures.is_empty(),
-        "{} of {} cases failed:\n{}",
-        failures.len(),
-        cases.len(),
-        failures.join("\n")
-    );
+    check_mutations(&base, &cases);
 }
 
 #[test]
@@ -843,10 +817,11 @@ fn errors_name_the_field_in_their_message() {
 // ---------------------------------------------------------------------------
 
 /// The committed files and the header each one starts with.
-const FILES: [(&str, &str); 3] = [
+const FILES: [(&str, &str); 4] = [
     ("dual-arm", "# `dual-arm`: SPEC.md §8, the default (the paper's section 5 set-up with\n# a joint servo and a load-position term). Model: SPEC §2 (arms), §3 (object).\n"),
     ("dual-arm-paper", "# `dual-arm-paper`: SPEC.md §8, the paper's literal problem (no servo, w_r = 0).\n# Model: SPEC §2 (arms), §3 (object).\n"),
     ("ring-4", "# `ring-4`: SPEC.md §8 `ring-n` with n = 4 (four arms around the load).\n# Model: SPEC §2 (arms), §3 (object).\n"),
+    ("dual-arm-push", "# `dual-arm-push`: `dual-arm` (SPEC.md §8) with a push on the load for the closed loop\n# (SPEC §10): (1.0, 0.0) N at 0.5 s for 0.1 s. Model: SPEC §2 (arms), §3 (object).\n"),
 ];
 
 fn scenarios_dir() -> PathBuf {

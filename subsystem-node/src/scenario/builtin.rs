@@ -1,10 +1,14 @@
-//! The built-in scenarios of SPEC §8: `dual-arm`, `dual-arm-paper` and `ring-N`.
+//! The built-in scenarios of SPEC §8: `dual-arm`, `dual-arm-paper` and `ring-N`; and
+//! `dual-arm-push`, `dual-arm` with a push on the load for the closed loop (SPEC §10).
+//! Every one states the loop's `[mpc] steps` and its plant (the model itself, but for
+//! `dual-arm-push`'s push).
 
 use std::f64::consts::PI;
 
 use super::kinematics::{end_effector, inverse_kinematics, solve2};
 use super::types::{
-    ArmSpec, CostSpec, Elbow, HorizonSpec, LinkSpec, ObjectSpec, ReferenceSpec, Scenario, ServoSpec,
+    ArmSpec, CostSpec, Elbow, HorizonSpec, LinkSpec, MpcSpec, NoiseSpec, ObjectSpec, PlantSpec,
+    PushSpec, ReferenceSpec, Scenario, ServoSpec, DEFAULT_STEPS,
 };
 use super::validate::{invalid, MAX_ARMS};
 use crate::error::{Error, Result};
@@ -25,6 +29,12 @@ const RING_RADIUS: f64 = 0.45;
 const SERVO: ServoSpec = ServoSpec { kp: 20.0, kd: 1.5 };
 /// `w_r` of `dual-arm` and `ring-n`, SPEC §8.
 const POSITION_WEIGHT: f64 = 3e4;
+/// The push of `dual-arm-push`: (1.0, 0.0) N on the load at 0.5 s for 0.1 s.
+const PUSH: PushSpec = PushSpec {
+    start: 0.5,
+    duration: 0.1,
+    force: [1.0, 0.0],
+};
 
 /// The paper's Table 1 link (SPEC §8): `m = 1 kg`, `l = 0.25 m`, `k = 0.125 m`, `I = 0.005 kg m^2`.
 const LINK: LinkSpec = LinkSpec {
@@ -34,7 +44,7 @@ const LINK: LinkSpec = LinkSpec {
     inertia: 0.005,
 };
 
-/// The built-in scenario `name` (SPEC §8): `dual-arm`, `dual-arm-paper`, or `ring-N`
+/// The built-in scenario `name` (SPEC §8): `dual-arm`, `dual-arm-paper`, `dual-arm-push`, or `ring-N`
 /// for any `N >= 2` written in decimal without leading zeros (at most
 /// [`MAX_ARMS`](super::MAX_ARMS) arms).
 ///
@@ -44,6 +54,7 @@ pub fn builtin(name: &str) -> Result<Scenario> {
     match name {
         "dual-arm" => dual_arm(),
         "dual-arm-paper" => dual_arm_paper(),
+        "dual-arm-push" => dual_arm_push(),
         _ => {
             let unknown = || Error::UnknownScenario(name.to_string());
             let digits = name.strip_prefix("ring-").ok_or_else(unknown)?;
@@ -92,6 +103,14 @@ fn common(name: String, position_weight: f64, position: [f64; 2], arms: Vec<ArmS
             friction: 0.0,
             position,
             velocity: [0.0, 0.0],
+        },
+        mpc: MpcSpec {
+            steps: DEFAULT_STEPS,
+        },
+        plant: PlantSpec {
+            object_mass: OBJECT_MASS,
+            pushes: Vec::new(),
+            noise: NoiseSpec::default(),
         },
         arms,
     }
@@ -144,6 +163,15 @@ pub fn dual_arm() -> Result<Scenario> {
 /// literal problem (`r_ref`'s offset stays `r0`).
 pub fn dual_arm_paper() -> Result<Scenario> {
     dual_arm_with("dual-arm-paper", ServoSpec { kp: 0.0, kd: 0.0 }, 0.0)
+}
+
+/// `dual-arm-push` (SPEC §10): `dual-arm` whose plant gets one push of (1.0, 0.0) N on
+/// the load at 0.5 s for 0.1 s, the default scenario of the closed loop.
+pub fn dual_arm_push() -> Result<Scenario> {
+    let mut scenario = dual_arm_with("dual-arm-push", SERVO, POSITION_WEIGHT)?;
+    scenario.plant.pushes.push(PUSH);
+    scenario.validate()?;
+    Ok(scenario)
 }
 
 /// `ring-n` (SPEC §8): `n >= 2` arms on a circle of radius 0.45 m around `r0 = (0, 0)`,

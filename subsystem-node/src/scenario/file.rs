@@ -8,7 +8,10 @@
 //!   the angles then follow by inverse kinematics (SPEC §2);
 //! - `object.position`: if absent, the start at which the springs carry the object's
 //!   weight, `r0 = (sum_i K_i)^{-1} (sum_i K_i p_ei - (0, M_o g))` (SPEC §8);
-//! - `cost.position_reference.offset`: if absent, `r0`.
+//! - `cost.position_reference.offset`: if absent, `r0`;
+//! - `[mpc]`: if absent, `steps = 20`; `[plant]`: if absent, the model's object mass, no
+//!   push, no noise (`plant.object_mass` defaults to `object.mass`, every noise figure
+//!   to 0).
 //!
 //! Unknown keys are errors everywhere. [`Scenario::to_toml`] writes the fully resolved
 //! form, which parses back to the identical scenario.
@@ -17,7 +20,8 @@ use serde::{Deserialize, Serialize};
 
 use super::kinematics::{inverse_kinematics, weight_carrying_position};
 use super::types::{
-    ArmSpec, CostSpec, Elbow, HorizonSpec, LinkSpec, ObjectSpec, ReferenceSpec, Scenario, ServoSpec,
+    ArmSpec, CostSpec, Elbow, HorizonSpec, LinkSpec, MpcSpec, NoiseSpec, ObjectSpec, PlantSpec,
+    PushSpec, ReferenceSpec, Scenario, ServoSpec,
 };
 use super::validate::{
     invalid, validate_arm_count, validate_arm_parameters, validate_object_parameters,
@@ -48,6 +52,12 @@ pub struct ScenarioFile {
     pub cost: CostFile,
     /// The object (SPEC §3).
     pub object: ObjectFile,
+    /// The receding-horizon loop (SPEC §10); default `steps = 20`.
+    #[serde(default)]
+    pub mpc: MpcSpec,
+    /// The plant of the loop (SPEC §10); default the model itself.
+    #[serde(default)]
+    pub plant: PlantFile,
     /// The arms (SPEC §2), one `[[arm]]` table each. Missing means none, which
     /// validation rejects with a clear message.
     #[serde(rename = "arm", default)]
@@ -101,6 +111,21 @@ pub struct ObjectFile {
     /// Initial velocity (m/s); default 0.
     #[serde(default)]
     pub velocity: [f64; 2],
+}
+
+/// The plant of a file (SPEC §10): [`PlantSpec`] with the object mass optional.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct PlantFile {
+    /// The plant's object mass (kg); if absent, `object.mass` (no mismatch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub object_mass: Option<f64>,
+    /// Pushes on the object (`[[plant.push]]`); none if absent.
+    #[serde(default, rename = "push", skip_serializing_if = "Vec::is_empty")]
+    pub pushes: Vec<PushSpec>,
+    /// Measurement noise; none if absent.
+    #[serde(default)]
+    pub noise: NoiseSpec,
 }
 
 /// One arm of a file (SPEC §2): [`ArmSpec`] with the initial angles given either
@@ -206,6 +231,12 @@ impl ScenarioFile {
                 position,
                 velocity: object.velocity,
             },
+            mpc: self.mpc,
+            plant: PlantSpec {
+                object_mass: self.plant.object_mass.unwrap_or(object.mass),
+                pushes: self.plant.pushes.clone(),
+                noise: self.plant.noise,
+            },
             arms,
         };
         scenario.validate()?;
@@ -268,12 +299,15 @@ impl Scenario {
     /// the `angles` form, floats with full precision, so that
     /// `parse_scenario(&s.to_toml()?) == Ok(s)` for every valid `s`.
     ///
-    /// Errors: [`Error::Scenario`] if `horizon.intervals` or `horizon.substeps` does not
-    /// fit TOML's 64-bit signed integers (a valid scenario always fits).
+    /// Errors: [`Error::Scenario`] if `horizon.intervals`, `horizon.substeps`,
+    /// `mpc.steps` or `plant.noise.seed` does not fit TOML's 64-bit signed integers (a
+    /// valid scenario's counts always fit; a seed above `i64::MAX` can only be set in code).
     pub fn to_toml(&self) -> Result<String> {
         for (name, value) in [
-            ("horizon.intervals", self.horizon.intervals),
-            ("horizon.substeps", self.horizon.substeps),
+            ("horizon.intervals", self.horizon.intervals as u64),
+            ("horizon.substeps", self.horizon.substeps as u64),
+            ("mpc.steps", self.mpc.steps as u64),
+            ("plant.noise.seed", self.plant.noise.seed),
         ] {
             if i64::try_from(value).is_err() {
                 return Err(invalid(

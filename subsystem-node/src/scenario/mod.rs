@@ -4,7 +4,7 @@
 //! - [`ScenarioFile`]: what a TOML file holds, with derivable numbers optional;
 //!   [`parse_scenario`] parses, resolves and validates text, [`Scenario::to_toml`]
 //!   writes the fully resolved form back;
-//! - [`builtin`]: `dual-arm`, `dual-arm-paper`, `ring-N` (SPEC §8);
+//! - [`builtin`]: `dual-arm`, `dual-arm-paper`, `dual-arm-push`, `ring-N` (SPEC §8, §10);
 //! - [`Scenario::validate`]: every rule, errors naming the TOML path of the field;
 //! - [`kinematics`]: plain `f64` kinematics and statics of SPEC §2 used to resolve and
 //!   check scenarios (end effector, inverse kinematics, holding torque).
@@ -17,13 +17,13 @@ pub mod kinematics;
 mod types;
 mod validate;
 
-pub use builtin::{builtin, dual_arm, dual_arm_paper, ring};
+pub use builtin::{builtin, dual_arm, dual_arm_paper, dual_arm_push, ring};
 pub use file::{
-    parse_scenario, ArmFile, CostFile, ObjectFile, PositionReferenceFile, ScenarioFile,
+    parse_scenario, ArmFile, CostFile, ObjectFile, PlantFile, PositionReferenceFile, ScenarioFile,
 };
 pub use kinematics::{end_effector, holding_torque, inverse_kinematics};
 pub use types::*;
-pub use validate::{MAX_ARMS, MAX_GRID_POINTS, SYMMETRY_TOLERANCE};
+pub use validate::{MAX_ARMS, MAX_GRID_POINTS, MAX_STEPS, SYMMETRY_TOLERANCE};
 
 impl Scenario {
     /// The initial guess of SPEC §8: per arm, the holding torque

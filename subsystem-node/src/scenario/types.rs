@@ -1,4 +1,5 @@
-//! Scenario types: every number of SPEC.md §8, as read from (and written to) TOML.
+//! Scenario types: every number of SPEC.md §8 and of the closed loop (§10), as read from
+//! (and written to) TOML.
 //!
 //! A [`ScenarioFile`] is what a TOML file holds; some numbers may be left for the
 //! loader to derive (an arm's angles from its end effector by inverse kinematics, the
@@ -137,6 +138,95 @@ pub struct ArmSpec {
     pub servo: ServoSpec,
 }
 
+/// The receding-horizon loop (SPEC §10).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MpcSpec {
+    /// Closed-loop steps `K` (one control interval `T` each): what `launch mpc` runs
+    /// unless told otherwise.
+    #[serde(default = "default_steps")]
+    pub steps: usize,
+}
+
+/// Closed-loop steps of a scenario that does not say (SPEC §10: every built-in states 20).
+pub const DEFAULT_STEPS: usize = 20;
+
+fn default_steps() -> usize {
+    DEFAULT_STEPS
+}
+
+impl Default for MpcSpec {
+    fn default() -> Self {
+        Self {
+            steps: DEFAULT_STEPS,
+        }
+    }
+}
+
+/// A push on the object (SPEC §10): the force `force` (N) added to the plant object's
+/// force balance on the plant's fine steps `j` with
+/// `round(start/h) <= j < round((start + duration)/h)` (see [`PushSpec::fine_steps`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PushSpec {
+    /// When the push begins (s, from the loop's start).
+    pub start: f64,
+    /// How long it lasts (s).
+    pub duration: f64,
+    /// The force on the object (N).
+    pub force: [f64; 2],
+}
+
+impl PushSpec {
+    /// The plant's fine steps the push acts on, `first .. end` (SPEC §10): `first =
+    /// round(start/h)`, `end = round((start + duration)/h)`, rounding half away from
+    /// zero, for the fine step `h` (s). Saturates at `usize::MAX` for pushes beyond any
+    /// loop.
+    pub fn fine_steps(&self, step: f64) -> std::ops::Range<usize> {
+        // `as` saturates (and maps NaN to 0); validation has ruled out both.
+        let first = (self.start / step).round() as usize;
+        let end = ((self.start + self.duration) / step).round() as usize;
+        first..end
+    }
+}
+
+/// Standard deviations of the measurement noise (SPEC §10), zero-mean Gaussian on the
+/// measured state, drawn by the plant from `seed`. Zero everywhere: no noise.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseSpec {
+    /// Seed of the plant's noise generator.
+    #[serde(default)]
+    pub seed: u64,
+    /// On every arm's measured angles `q1, q2` (rad).
+    #[serde(default)]
+    pub arm_angles: f64,
+    /// On every arm's measured rates `w1, w2` (rad/s).
+    #[serde(default)]
+    pub arm_velocities: f64,
+    /// On the object's measured position `r` (m).
+    #[serde(default)]
+    pub object_position: f64,
+    /// On the object's measured velocity `v` (m/s).
+    #[serde(default)]
+    pub object_velocity: f64,
+}
+
+/// How the plant of the closed loop differs from the controller's model (SPEC §10).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantSpec {
+    /// The plant's object mass (kg); the model's `object.mass` unless a file says
+    /// otherwise (a mass mismatch).
+    pub object_mass: f64,
+    /// Pushes on the object, any number (`[[plant.push]]`); none by default.
+    #[serde(default, rename = "push", skip_serializing_if = "Vec::is_empty")]
+    pub pushes: Vec<PushSpec>,
+    /// Measurement noise.
+    #[serde(default)]
+    pub noise: NoiseSpec,
+}
+
 /// A validated, fully resolved scenario: the only form the numerical core accepts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -152,6 +242,10 @@ pub struct Scenario {
     pub cost: CostSpec,
     /// The object.
     pub object: ObjectSpec,
+    /// The receding-horizon loop (SPEC §10).
+    pub mpc: MpcSpec,
+    /// The plant of the loop (SPEC §10).
+    pub plant: PlantSpec,
     /// The arms, `m - 1 >= 1` of them.
     #[serde(rename = "arm")]
     pub arms: Vec<ArmSpec>,

@@ -6,7 +6,8 @@
 //! table of the file, SPEC's arm `i = 1`).
 
 use super::types::{
-    ArmSpec, CostSpec, HorizonSpec, LinkSpec, ObjectSpec, ReferenceSpec, Scenario, ServoSpec,
+    ArmSpec, CostSpec, HorizonSpec, LinkSpec, MpcSpec, NoiseSpec, ObjectSpec, PlantSpec, PushSpec,
+    ReferenceSpec, Scenario, ServoSpec,
 };
 use crate::error::{Error, Result};
 
@@ -15,6 +16,10 @@ pub const MAX_ARMS: usize = 1000;
 
 /// Most integration grid points per subsystem, `intervals * substeps`.
 pub const MAX_GRID_POINTS: usize = 1_000_000;
+
+/// Most closed-loop steps a scenario may ask for (SPEC §10; with the default `T = 0.1 s`,
+/// a loop of 10 000 s).
+pub const MAX_STEPS: usize = 100_000;
 
 /// Relative tolerance of the stiffness symmetry check: `|K12 - K21| <= tol * |K|`, with
 /// `|K|` the largest absolute entry.
@@ -84,7 +89,10 @@ impl Scenario {
     /// number finite; masses, lengths, inertias, interval count and length, substeps and
     /// reference periods positive; `0 < com <= length`; mirror exactly `+1` or `-1`;
     /// friction, servo gains and weights `>= 0`; stiffness symmetric and positive
-    /// definite; `intervals * substeps <= MAX_GRID_POINTS`.
+    /// definite; `intervals * substeps <= MAX_GRID_POINTS`; the closed loop's rules
+    /// (SPEC §10): 1 to [`MAX_STEPS`] steps with `steps * substeps <= MAX_GRID_POINTS`, a
+    /// positive plant object mass, pushes with a start `>= 0`, a positive duration that
+    /// covers at least one fine step and a finite force, noise deviations `>= 0`.
     pub fn validate(&self) -> Result<()> {
         if self.name.trim().is_empty() {
             return Err(invalid("name", "must not be empty"));
@@ -97,7 +105,8 @@ impl Scenario {
         for (index, arm) in self.arms.iter().enumerate() {
             validate_arm(index, arm)?;
         }
-        Ok(())
+        validate_mpc(&self.mpc, &self.horizon)?;
+        validate_plant(&self.plant, &self.horizon)
     }
 }
 
@@ -241,4 +250,65 @@ pub(crate) fn validate_arm_parameters(index: usize, arm: &ArmSpec) -> Result<()>
 pub(crate) fn validate_arm(index: usize, arm: &ArmSpec) -> Result<()> {
     validate_arm_parameters(index, arm)?;
     finite2(&format!("arm[{index}].angles"), arm.angles)
+}
+
+/// The loop's length (SPEC §10): `1 <= steps <= MAX_STEPS`, and the plant's fine grid,
+/// `steps * substeps` points that the loop records, at most [`MAX_GRID_POINTS`].
+pub(crate) fn validate_mpc(mpc: &MpcSpec, horizon: &HorizonSpec) -> Result<()> {
+    let field = "mpc.steps";
+    if mpc.steps == 0 {
+        return Err(invalid(field, "must be positive, got 0"));
+    }
+    if mpc.steps > MAX_STEPS {
+        return Err(invalid(
+            field,
+            format!("{} steps; at most {MAX_STEPS} are supported", mpc.steps),
+        ));
+    }
+    match mpc.steps.checked_mul(horizon.substeps) {
+        Some(points) if points <= MAX_GRID_POINTS => Ok(()),
+        _ => Err(invalid(
+            field,
+            format!(
+                "steps * substeps = {} * {} plant fine steps exceed {MAX_GRID_POINTS}",
+                mpc.steps, horizon.substeps
+            ),
+        )),
+    }
+}
+
+/// The plant's changes (SPEC §10): mass, pushes, noise. `horizon` must be valid (the
+/// pushes are checked against its fine step).
+pub(crate) fn validate_plant(plant: &PlantSpec, horizon: &HorizonSpec) -> Result<()> {
+    positive("plant.object_mass", plant.object_mass)?;
+    let step = horizon.interval / horizon.substeps as f64;
+    for (index, push) in plant.pushes.iter().enumerate() {
+        validate_push(&format!("plant.push[{index}]"), push, step)?;
+    }
+    validate_noise(&plant.noise)
+}
+
+fn validate_push(prefix: &str, push: &PushSpec, step: f64) -> Result<()> {
+    non_negative(&format!("{prefix}.start"), push.start)?;
+    let duration = format!("{prefix}.duration");
+    positive(&duration, push.duration)?;
+    finite2(&format!("{prefix}.force"), push.force)?;
+    if push.fine_steps(step).is_empty() {
+        return Err(invalid(
+            duration,
+            format!(
+                "a push from {} s for {} s covers no fine step of h = {step} s (it acts on \
+                 the steps round(start/h) <= j < round((start + duration)/h))",
+                push.start, push.duration
+            ),
+        ));
+    }
+    Ok(())
+}
+
+fn validate_noise(noise: &NoiseSpec) -> Result<()> {
+    non_negative("plant.noise.arm_angles", noise.arm_angles)?;
+    non_negative("plant.noise.arm_velocities", noise.arm_velocities)?;
+    non_negative("plant.noise.object_position", noise.object_position)?;
+    non_negative("plant.noise.object_velocity", noise.object_velocity)
 }

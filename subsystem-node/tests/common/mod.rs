@@ -3,7 +3,8 @@
 #![allow(dead_code)]
 
 use subsystem_node::model::Problem;
-use subsystem_node::scenario::{builtin, Scenario};
+use subsystem_node::scenario::{builtin, parse_scenario, Scenario};
+use subsystem_node::Error;
 
 /// SplitMix64: deterministic, seedable, good enough for test inputs.
 pub struct Rng(pub u64);
@@ -55,4 +56,41 @@ pub fn rel_err(a: &[f64], b: &[f64], floor: f64) -> f64 {
         .zip(b)
         .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
         / scale
+}
+
+/// What a mutated scenario text must produce.
+pub enum Want {
+    /// `Error::Scenario` naming exactly this field.
+    Field(&'static str),
+    /// `Error::ScenarioParse` whose message mentions this text.
+    Parse(&'static str),
+}
+
+/// Parses every `(label, text, want)` mutation of `base` and fails with the list of the
+/// cases that did not produce what they want.
+pub fn check_mutations(base: &str, cases: &[(&str, String, Want)]) {
+    let mut failures = Vec::new();
+    for (label, text, want) in cases {
+        assert_ne!(text, base, "{label}: the mutation changed nothing");
+        let result = parse_scenario(text);
+        let ok = match (want, &result) {
+            (Want::Field(field), Err(Error::Scenario { field: got, .. })) => got == field,
+            (Want::Parse(needle), Err(Error::ScenarioParse(message))) => message.contains(needle),
+            _ => false,
+        };
+        if !ok {
+            let wanted = match want {
+                Want::Field(f) => format!("Scenario error on `{f}`"),
+                Want::Parse(p) => format!("parse error mentioning `{p}`"),
+            };
+            failures.push(format!("{label}: want {wanted}, got {result:?}"));
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} of {} cases failed:\n{}",
+        failures.len(),
+        cases.len(),
+        failures.join("\n")
+    );
 }
