@@ -9,6 +9,8 @@ pub use error::{Error, Result};
 pub mod local;
 pub mod model;
 pub mod ocp;
+pub mod plant;
+pub mod receding;
 pub mod scalar;
 pub mod settings;
 pub mod solver;

@@ -83,10 +83,12 @@ pub struct ArmModel {
     pub stiffness: [[f64; 2]; 2],
     kp: f64,
     kd: f64,
-    /// Initial angles, also the servo's set point.
+    /// The servo's set point `q0`: the scenario's initial angles (SPEC §2), which stay the
+    /// set point in the closed loop (SPEC §10) when the horizon starts elsewhere.
     pub q0: [f64; 2],
-    /// Initial link rates.
-    pub w0: [f64; 2],
+    /// The horizon's initial state `(q1, q2, w1, w2)`: the scenario's `(q0, w0)`, or a
+    /// closed-loop step's measured state (SPEC §10).
+    pub initial: [f64; 4],
 }
 
 impl ArmModel {
@@ -114,13 +116,18 @@ impl ArmModel {
             kp: spec.servo.kp,
             kd: spec.servo.kd,
             q0: spec.angles,
-            w0: spec.velocities,
+            initial: [
+                spec.angles[0],
+                spec.angles[1],
+                spec.velocities[0],
+                spec.velocities[1],
+            ],
         }
     }
 
-    /// Initial state `(q0, w0)`.
+    /// The horizon's initial state (see [`Self::initial`]).
     pub fn initial_state(&self) -> [f64; 4] {
-        [self.q0[0], self.q0[1], self.w0[0], self.w0[1]]
+        self.initial
     }
 
     /// `u(t)` and `u'(t)` from `(sin t, cos t)`.
@@ -431,6 +438,16 @@ impl ObjectModel {
     }
 }
 
+/// A reference of SPEC §5 at time `t`: `offset + amplitude sin(2 pi t / period)`,
+/// componentwise.
+pub fn reference_at(r: &crate::scenario::ReferenceSpec, t: f64) -> [f64; 2] {
+    let ph = (2.0 * std::f64::consts::PI * t / r.period).sin();
+    [
+        r.offset[0] + r.amplitude[0] * ph,
+        r.offset[1] + r.amplitude[1] * ph,
+    ]
+}
+
 /// All models of a scenario plus the discretisation and cost data (SPEC §4–5).
 #[derive(Debug, Clone)]
 pub struct Problem {
@@ -468,18 +485,11 @@ impl Problem {
         let s = hz.substeps as f64;
         let step = hz.interval / s;
         let nf = hz.intervals * hz.substeps;
-        let eval = |r: &crate::scenario::ReferenceSpec, t: f64| -> [f64; 2] {
-            let ph = (2.0 * std::f64::consts::PI * t / r.period).sin();
-            [
-                r.offset[0] + r.amplitude[0] * ph,
-                r.offset[1] + r.amplitude[1] * ph,
-            ]
-        };
         let force_reference = (0..=nf)
-            .map(|j| eval(&scenario.cost.force_reference, j as f64 * step))
+            .map(|j| reference_at(&scenario.cost.force_reference, j as f64 * step))
             .collect();
         let position_reference = (0..=nf)
-            .map(|j| eval(&scenario.cost.position_reference, j as f64 * step))
+            .map(|j| reference_at(&scenario.cost.position_reference, j as f64 * step))
             .collect();
         Self {
             scenario: scenario.clone(),

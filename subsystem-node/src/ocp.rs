@@ -116,6 +116,20 @@ impl Ocp {
         }
     }
 
+    /// Takes the models and references of `problem`, another step of the same scenario
+    /// (SPEC §10), into every workspace; see [`Sweep::set_models`].
+    pub fn set_models(&mut self, problem: &Problem) -> crate::Result<()> {
+        self.sweep.set_models(problem)?;
+        if let Some(dual) = self.dual.as_mut() {
+            dual.set_models(problem)?;
+        }
+        if let Some(tangent) = self.tangent.as_mut() {
+            tangent.set_models(problem)?;
+        }
+        self.forget_arm_jacobian();
+        Ok(())
+    }
+
     /// Sets (or removes) the proximal term of the objective; its centre must have one
     /// number per decision.
     pub fn set_proximal(&mut self, proximal: Option<Proximal>) -> crate::Result<()> {

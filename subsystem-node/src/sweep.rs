@@ -164,6 +164,39 @@ impl<T: Real> Sweep<T> {
         }
     }
 
+    /// Takes the models and references of `problem` (another step of the same scenario:
+    /// new initial states and references, SPEC §10), keeping every buffer.
+    ///
+    /// Errors: [`crate::Error::Dimension`] if `problem` has another grid or other arms.
+    pub fn set_models(&mut self, problem: &Problem) -> crate::Result<()> {
+        let same = |what: &str, expected: usize, got: usize| {
+            if expected == got {
+                Ok(())
+            } else {
+                Err(crate::Error::Dimension {
+                    what: format!("{what} of a new step's problem"),
+                    expected,
+                    got,
+                })
+            }
+        };
+        same("fine steps", self.fine_steps(), problem.fine_steps())?;
+        same("intervals", self.intervals, problem.intervals)?;
+        let highest = self.cluster.arms.iter().max().map_or(0, |&a| a + 1);
+        if problem.arm_count() < highest {
+            same("arms", highest, problem.arm_count())?;
+        }
+        for (model, &a) in self.arms.iter_mut().zip(&self.cluster.arms) {
+            model.clone_from(&problem.arms[a]);
+        }
+        self.object.clone_from(&problem.object);
+        self.force_reference
+            .copy_from_slice(&problem.force_reference);
+        self.position_reference
+            .copy_from_slice(&problem.position_reference);
+        Ok(())
+    }
+
     /// Fine steps `Nf`.
     pub fn fine_steps(&self) -> usize {
         self.intervals * self.substeps
