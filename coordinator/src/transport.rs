@@ -5,6 +5,7 @@
 
 use subsystem_node::local::{LocalKind, LocalProblem, Response, Stage, Subsystem};
 use subsystem_node::model::Problem;
+use subsystem_node::receding::{Measurement, SystemState};
 use subsystem_node::solver::SolverOptions;
 
 use crate::error::{Error, Result};
@@ -122,6 +123,20 @@ impl InProcess {
                 })?;
                 local.set_torques(part)?;
             }
+        }
+        Ok(())
+    }
+
+    /// Starts closed-loop step `step` (SPEC §10) on every local problem: each takes the
+    /// part of `measured` its subsystem receives ([`Measurement::of`]) and keeps its
+    /// solver state (see [`LocalProblem::begin_step`]).
+    pub fn begin_step(&mut self, step: usize, measured: &SystemState) -> Result<()> {
+        for local in &mut self.locals {
+            let m = Measurement::of(measured, local.subsystem, local.kind);
+            local.begin_step(step, &m).map_err(|source| Error::Local {
+                subsystem: local.subsystem.to_string(),
+                source,
+            })?;
         }
         Ok(())
     }

@@ -34,6 +34,10 @@ pub enum Error {
     /// stage than the last solve's, or one stage announced with two weights.
     #[error("continuation stage: {0}")]
     Stage(String),
+    /// A closed-loop step (SPEC §10) a local problem cannot take: a measurement it needs
+    /// is missing, or the step goes back.
+    #[error("closed-loop step: {0}")]
+    Step(String),
     /// An input holds NaN or an infinite number.
     #[error("non-finite number in {0}")]
     NonFinite(String),

@@ -21,6 +21,8 @@ use crate::ocp::{Exogenous, Ocp};
 use crate::solver::{solve_with, Curvature, SolveReport, SolverOptions};
 use crate::sweep::Cluster;
 
+mod step;
+
 /// Which local problem the arms solve.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -120,6 +122,8 @@ pub struct LocalProblem {
     factored_at: Vec<f64>,
     /// The continuation stage of the last solve.
     stage: Stage,
+    /// The closed-loop step the local problem is at (SPEC §10; 0 for an open-loop run).
+    step: usize,
 }
 
 /// Directional derivative of a subsystem's response map (SPEC §7, `dF/dw`), at its last
@@ -191,6 +195,7 @@ impl LocalProblem {
             factors: None,
             factored_at: Vec::new(),
             stage: Stage::default(),
+            step: 0,
         })
     }
 

@@ -14,7 +14,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::local::Subsystem;
+use crate::local::{LocalKind, Subsystem};
 use crate::model::{reference_at, Problem};
 use crate::scenario::Scenario;
 
@@ -62,6 +62,34 @@ fn check_finite(subsystem: Subsystem, x: &[f64; 4]) -> Result<()> {
         Err(Error::NonFinite(format!(
             "{subsystem} measured state {x:?}"
         )))
+    }
+}
+
+/// What one subsystem receives of a measured state (SPEC §10 step 1): arm `i` its own
+/// `q_i, w_i`, and the object's `r, v` where its local problem carries a copy of the
+/// object (the object-aware default); the object node its `r, v`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Measurement {
+    /// The arm's own `(q1, q2, w1, w2)` (arms only).
+    pub arm: Option<[f64; 4]>,
+    /// The object's `(r_x, r_y, v_x, v_y)` (the object and object-aware arms).
+    pub object: Option<[f64; 4]>,
+}
+
+impl Measurement {
+    /// The part of `state` that `subsystem` (whose arms solve `kind` local problems)
+    /// receives.
+    pub fn of(state: &SystemState, subsystem: Subsystem, kind: LocalKind) -> Self {
+        match subsystem {
+            Subsystem::Arm(a) => Self {
+                arm: state.arms.get(a).copied(),
+                object: (kind == LocalKind::ObjectAware).then_some(state.object),
+            },
+            Subsystem::Object => Self {
+                arm: None,
+                object: Some(state.object),
+            },
+        }
     }
 }
 
