@@ -37,6 +37,15 @@ pub enum Error {
     /// of a wrong answer).
     #[error("coordination invariant broken: {0}")]
     Invariant(String),
+    /// A step of the closed loop (SPEC §10) could not run; `source` names the subsystem
+    /// or setting at fault.
+    #[error("closed-loop step {step}: {source}")]
+    Step {
+        /// The step `k` (from 0).
+        step: usize,
+        /// What went wrong.
+        source: Box<Error>,
+    },
     /// A coordination setting is invalid.
     #[error("coordination setting `{field}`: {reason}")]
     Setting {

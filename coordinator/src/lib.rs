@@ -4,6 +4,7 @@
 
 pub mod centralized;
 pub mod cli;
+pub mod closed_loop;
 pub mod coordination;
 pub mod error;
 pub mod report;
