@@ -91,15 +91,26 @@ fn summary(label: &str, r: &ClosedLoopResult) {
     times.sort_by(f64::total_cmp);
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
     let iterations: usize = warm.iter().map(|s| s.iterations).sum();
+    let asymmetry = r
+        .steps
+        .iter()
+        .filter(|s| s.applied_torques.len() >= 2)
+        .flat_map(|s| {
+            let [a, b] = [s.applied_torques[0], s.applied_torques[1]];
+            [(a[0] - b[0]).abs(), (a[1] - b[1]).abs()]
+        })
+        .fold(0.0, f64::max);
     println!(
         "{label}: J_cl {:.12}, warm steps: {:.2} iterations per step, solve median {:.2} ms, \
-         p95 {:.2} ms, max {:.2} ms; step 0 {:.2} ms; unconverged {:?}",
+         p95 {:.2} ms, max {:.2} ms; step 0 {:.2} ms; unconverged {:?}; arms 1 and 2 \
+         apply torques up to {:.3} N m apart",
         r.closed_loop_cost,
         iterations as f64 / warm.len().max(1) as f64,
         1e3 * pick(0.5),
         1e3 * pick(0.95),
         1e3 * times.last().copied().unwrap_or(0.0),
         1e3 * r.steps[0].solve_seconds,
-        r.unconverged_steps()
+        r.unconverged_steps(),
+        asymmetry
     );
 }
