@@ -10,6 +10,7 @@
 //! the `coordinator` binary and of `launch coordinator`).
 
 pub mod centralized;
+pub mod closed_loop;
 pub mod coordination;
 pub mod error;
 pub mod report;

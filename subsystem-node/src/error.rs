@@ -18,7 +18,7 @@ pub enum Error {
     #[error("scenario file: {0}")]
     ScenarioParse(String),
     /// No built-in scenario has this name.
-    #[error("unknown scenario `{0}` (built-in: dual-arm, dual-arm-paper, ring-N with N >= 2)")]
+    #[error("unknown scenario `{0}` (built-in: dual-arm, dual-arm-paper, dual-arm-push, ring-N with N >= 2)")]
     UnknownScenario(String),
     /// An input sequence or vector has the wrong length.
     #[error("dimension mismatch in {what}: expected {expected}, got {got}")]
@@ -34,6 +34,10 @@ pub enum Error {
     /// stage than the last solve's, or one stage announced with two weights.
     #[error("continuation stage: {0}")]
     Stage(String),
+    /// A closed-loop step (SPEC §10) a local problem cannot take: a measurement it needs
+    /// is missing, or the step goes back.
+    #[error("closed-loop step: {0}")]
+    Step(String),
     /// An input holds NaN or an infinite number.
     #[error("non-finite number in {0}")]
     NonFinite(String),
@@ -44,8 +48,9 @@ pub enum Error {
     Link {
         /// What the node was doing.
         what: String,
-        /// The transport's error.
-        source: protocol::ProtocolError,
+        /// The transport's error (boxed: it is large, and this type travels in every
+        /// result of the core).
+        source: Box<protocol::ProtocolError>,
     },
     /// `Setup` cannot be used: its settings or scenario do not decode, or the scenario
     /// has no such subsystem.

@@ -13,6 +13,8 @@ pub mod local;
 pub mod memory;
 pub mod model;
 pub mod ocp;
+pub mod plant;
+pub mod receding;
 pub mod scalar;
 pub mod settings;
 pub mod solver;

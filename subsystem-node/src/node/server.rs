@@ -66,7 +66,10 @@ pub enum End {
 
 fn link_error(what: impl Into<String>) -> impl FnOnce(ProtocolError) -> Error {
     let what = what.into();
-    move |source| Error::Link { what, source }
+    move |source| Error::Link {
+        what,
+        source: Box::new(source),
+    }
 }
 
 /// What a request asks of the node.
