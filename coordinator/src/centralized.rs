@@ -1,10 +1,11 @@
-//! The centralised reference solver: the whole problem of SPEC §5 in one process,
-//! single shooting over all feed-forward torques, from the initial guess of SPEC §8.
+//! The centralised reference solver: the whole problem of docs/model.md "The optimal control
+//! problem" in one process, single shooting over all feed-forward torques, from the initial guess
+//! of docs/model.md "Scenarios".
 //!
 //! Newton's method with the exact Hessian (dual-number derivative of the adjoint
 //! gradient), Levenberg-shifted where it is not positive definite, with an Armijo line
-//! search; it stops on the Newton decrement or on the relative step (SPEC §5: an
-//! absolute gradient test cannot work at these condition numbers). The paper's
+//! search; it stops on the Newton decrement or on the relative step (docs/model.md "The optimal
+//! control problem": an absolute gradient test cannot work at these condition numbers). The paper's
 //! fixed-step gradient method is available through [`LocalMethod::Gradient`].
 
 use std::time::Instant;
@@ -93,7 +94,7 @@ pub fn gradient_options(step_size: f64, threshold: f64, max_iterations: usize) -
     }
 }
 
-/// The initial guess of SPEC §8: each arm's holding torque on every interval.
+/// The initial guess of docs/model.md "Scenarios": each arm's holding torque on every interval.
 pub fn initial_guess(problem: &Problem) -> Vec<f64> {
     problem
         .scenario
@@ -116,7 +117,8 @@ pub fn conditioning(problem: &Problem, ocp: &mut Ocp, tau: &[f64]) -> Conditioni
     }
 }
 
-/// Solves the centralised problem from `start` (the SPEC initial guess if `None`).
+/// Solves the centralised problem from `start` (the initial guess of docs/model.md "Scenarios" if
+/// `None`).
 pub fn solve_centralized(
     problem: &Problem,
     start: Option<&[f64]>,

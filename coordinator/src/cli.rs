@@ -6,7 +6,7 @@ use clap::{Args, ValueEnum};
 
 use crate::coordination::{Continuation, CoordinationOptions, Method};
 
-/// Coordination methods (SPEC §7).
+/// Coordination methods (docs/model.md "Coordination").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum MethodArg {
     /// Newton–Krylov on the object-aware map (GMRES on tangent rounds); where Newton's

@@ -1,6 +1,6 @@
 //! armada's second level: the centralised reference solver and the coordination of the
-//! subsystems' local problems (SPEC §7), written against a small transport trait so
-//! that the same loop runs in-process and over iceoryx2.
+//! subsystems' local problems (docs/model.md "Coordination"), written against a small transport
+//! trait so that the same loop runs in-process and over iceoryx2.
 //!
 //! Without default features the crate is that library alone: no iceoryx2, no command line.
 //! The `process` feature (on by default) adds the coordinator process: [`cli`] (the

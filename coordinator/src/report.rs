@@ -20,7 +20,7 @@ pub const VERIFY_ABOVE: f64 = 1e-6;
 /// not run, 2 = bad command line, as clap reports it).
 pub const EXIT_NOT_CONVERGED: u8 = 3;
 
-/// `J` split as SPEC §6.
+/// `J` split as docs/model.md "Decomposition and prices".
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CostSplit {
     /// `sum_i J_i`.
@@ -154,7 +154,7 @@ pub struct RunResult {
     pub history: Vec<IterationRecord>,
     /// Exchanges with the subsystems in all.
     pub rounds: usize,
-    /// Of those, the exchanges that computed the consistent start (SPEC §7).
+    /// Of those, the exchanges that computed the consistent start (docs/model.md "Coordination").
     pub start_rounds: usize,
     /// Round-trip times: of all rounds (`all`) and per kind (`solve`, `tangent`,
     /// `adjoint`, `simulate`), the kinds a run did not use left out.

@@ -12,7 +12,8 @@ use crate::error::{Error, Result};
 /// What a request asks of a subsystem.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum RequestKind {
-    /// Solve the local problem for these predictions and report (a round of SPEC §7).
+    /// Solve the local problem for these predictions and report (a round of docs/model.md
+    /// "Coordination").
     #[default]
     Solve,
     /// Report the directional derivative of the last response along these prediction

@@ -1,7 +1,7 @@
-//! Hierarchical = centralised (SPEC §6–7), in process: the default method lands on the
-//! centralised optimum; at the optimum's consistent predictions one round changes
-//! nothing; the paper's scheme reaches consistency but not the optimum; a diverging
-//! baseline says so.
+//! Hierarchical = centralised (docs/model.md "Decomposition and prices" and "Coordination"), in
+//! process: the default method lands on the centralised optimum; at the optimum's consistent
+//! predictions one round changes nothing; the paper's scheme reaches consistency but not the
+//! optimum; a diverging baseline says so.
 
 use coordinator::centralized::{default_options, solve_centralized, CentralizedSolution};
 use coordinator::coordination::{
@@ -396,9 +396,9 @@ fn transposed_gradient_rules_descend_and_report_honestly() {
     }
 }
 
-/// The start computed by the subsystems' exchanges (SPEC §7) equals the coupled model's
-/// interactions and prices at the guess: the first iteration from it matches the first
-/// iteration from the coordinator's coupled sweep at the same torques.
+/// The start computed by the subsystems' exchanges (docs/model.md "Coordination") equals the
+/// coupled model's interactions and prices at the guess: the first iteration from it matches the
+/// first iteration from the coordinator's coupled sweep at the same torques.
 #[test]
 fn start_by_exchanges_matches_the_coupled_start() {
     for name in ["dual-arm", "ring-4"] {

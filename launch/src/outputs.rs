@@ -1,6 +1,7 @@
 //! The files of a run beside `result.json`, written by `launch` from the result alone
 //! (whichever transport ran it): the trajectories are recomputed on the coupled model
-//! from the result's feed-forward torques (one cheap simulation each, SPEC §4).
+//! from the result's feed-forward torques (one cheap simulation each, docs/model.md
+//! "Discretisation").
 //!
 //! - `trajectory.csv`: the run's solution on the grid `t_j`, `j = 0 .. Nf` (`Nf + 1`
 //!   rows after the header);

@@ -102,7 +102,7 @@ fn coordinator_session(run: &RunId, subsystems: &[SubsystemId], rounds: u64) {
     for s in subsystems {
         link.send_setup(*s, "samples = 801\n", b"opaque").unwrap();
     }
-    // Every node answers its Setup with Ready (this session's nonce, its own channel).
+    // Every node answers its Setup with Ready (this run's nonce, its own channel).
     let ready = link
         .wait_ready_of(subsystems, Instant::now() + WAIT)
         .unwrap();

@@ -1,4 +1,4 @@
-//! armada's numerical core: the multiple-arm model of SPEC.md, its stage-coupled RK4
+//! armada's numerical core: the multiple-arm model of docs/model.md, its stage-coupled RK4
 //! discretisation, exact discrete adjoints, and the local problems of the decomposition.
 //! No I/O and no transport live here: with `--no-default-features` the crate is the core
 //! alone. The `node` feature (on by default) adds [`node`], the subsystem node process

@@ -1,5 +1,6 @@
-//! The first level: one local problem per subsystem (SPEC §6), and the round logic of a
-//! subsystem node, free of any transport (so recorded predictions can be replayed).
+//! The first level: one local problem per subsystem (docs/model.md "Decomposition and prices"), and
+//! the round logic of a subsystem node, free of any transport (so recorded predictions can be
+//! replayed).
 //!
 //! Sequences are flat `[f64]` of `2 * samples` numbers (`samples = 4 Nf + 1` two-vectors,
 //! sample `4j + c` = stage point `c` of fine step `j`).
@@ -25,7 +26,8 @@ use crate::sweep::Cluster;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum LocalKind {
-    /// Arm plus an exact copy of the object (SPEC §6, the default).
+    /// Arm plus an exact copy of the object (docs/model.md "Decomposition and prices", the
+    /// default).
     ObjectAware,
     /// The arm alone with a price on its end effector.
     PriceOnly,
@@ -122,8 +124,8 @@ pub struct LocalProblem {
     stage: Stage,
 }
 
-/// Directional derivative of a subsystem's response map (SPEC §7, `dF/dw`), at its last
-/// solution: the tangents of what [`LocalProblem::respond`] reports.
+/// Directional derivative of a subsystem's response map (docs/model.md "Coordination", `dF/dw`), at
+/// its last solution: the tangents of what [`LocalProblem::respond`] reports.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Tangent {
     /// Tangent of the positions.
@@ -356,8 +358,8 @@ impl LocalProblem {
 
     /// What [`Self::respond`] reports, with the torques held where they are (no solve):
     /// the simulation and the adjoint sweep of the local model at the current torques
-    /// for these predictions. The exchanges of the start (SPEC §7) are made of these:
-    /// with every subsystem at the initial torque guess, repeating them until the
+    /// for these predictions. The exchanges of the start (docs/model.md "Coordination") are made of
+    /// these: with every subsystem at the initial torque guess, repeating them until the
     /// predictions stop changing gives the interactions and prices of the coupled model
     /// at the guess, computed by the subsystems themselves.
     pub fn simulate(&mut self, first: &[f64], second: &[f64]) -> crate::Result<Response> {

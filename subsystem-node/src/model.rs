@@ -1,4 +1,4 @@
-//! Continuous-time models of SPEC §2 (arm) and §3 (object), with their exact
+//! Continuous-time models of docs/model.md "The arm" and "The object", with their exact
 //! vector-Jacobian products (the building blocks of the adjoint sweep).
 //!
 //! Arm state `x = (q1, q2, w1, w2)`, absolute link angles. With
@@ -54,7 +54,7 @@ impl<T: Real> ArmTrig<T> {
     }
 }
 
-/// One arm with every derived constant of SPEC §2 precomputed.
+/// One arm with every derived constant of docs/model.md "The arm" precomputed.
 #[derive(Debug, Clone)]
 pub struct ArmModel {
     /// Base position `b`.
@@ -335,7 +335,7 @@ impl ArmModel {
         x_bar[1] -= d_bar;
     }
 
-    /// Mechanical energy of the arm: kinetic plus gravitational (SPEC §3).
+    /// Mechanical energy of the arm: kinetic plus gravitational (docs/model.md "The object").
     pub fn energy<T: Real>(&self, x: &[T; 4]) -> T {
         let (s1, c1) = x[0].sin_cos();
         let (s2, c2) = x[1].sin_cos();
@@ -359,7 +359,7 @@ impl ArmModel {
     }
 }
 
-/// The object of SPEC §3.
+/// The object of docs/model.md "The object".
 #[derive(Debug, Clone)]
 pub struct ObjectModel {
     /// Mass `M_o`.
@@ -431,7 +431,8 @@ impl ObjectModel {
     }
 }
 
-/// All models of a scenario plus the discretisation and cost data (SPEC §4–5).
+/// All models of a scenario plus the discretisation and cost data (docs/model.md "Discretisation"
+/// and "The optimal control problem").
 #[derive(Debug, Clone)]
 pub struct Problem {
     /// The scenario this came from.

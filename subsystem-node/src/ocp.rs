@@ -17,7 +17,8 @@ use crate::sweep::{Cluster, CostParts, Inputs, Sweep};
 pub const HESSIAN_LANES: usize = 10;
 type HDual = Dual<HESSIAN_LANES>;
 
-/// Exogenous inputs of a cluster problem (SPEC §6), owned. Empty vectors mean zero.
+/// Exogenous inputs of a cluster problem (docs/model.md "Decomposition and prices"), owned. Empty
+/// vectors mean zero.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Exogenous {
     /// Without the object: per cluster arm, the object position it sees (`2 * samples`).

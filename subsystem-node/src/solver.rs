@@ -6,17 +6,17 @@
 //!   `|d| = radius`, from the Hessian's eigen-decomposition (Moré–Sorensen), which
 //!   follows negative curvature out of saddles and across the 12 orders of magnitude of
 //!   the open-loop scenarios.
-//! - [`LocalMethod::Stationary`]: the stationary point nearest the warm start (SPEC §6,
-//!   price-only local problems, whose Lagrangian is in general a saddle): Newton on
-//!   `dL/dtau = 0` with the exact, possibly indefinite Hessian and a backtracking line
-//!   search on `|dL/dtau|`, steps capped by a trust radius.
+//! - [`LocalMethod::Stationary`]: the stationary point nearest the warm start (docs/model.md
+//!   "Decomposition and prices", price-only local problems, whose Lagrangian is in general a
+//!   saddle): Newton on `dL/dtau = 0` with the exact, possibly indefinite Hessian and a
+//!   backtracking line search on `|dL/dtau|`, steps capped by a trust radius.
 //! - [`LocalMethod::Gradient`]: the paper's first-level algorithm (§4.2, steps 1–6):
 //!   `tau <- tau - eta dL/dtau` until `sum |dL/dtau|^2 < eps`.
 //!
-//! Stopping is scale-aware (SPEC §5): a Newton-type solve converges when a full Newton
-//! step is below `step_tolerance` relative to the torques, or when the Newton decrement
-//! is below `decrement_tolerance` relative to the objective. The solve always ends with
-//! the sweep evaluated at the returned torques, so trajectories, gradient and prices in
+//! Stopping is scale-aware (docs/model.md "The optimal control problem"): a Newton-type solve
+//! converges when a full Newton step is below `step_tolerance` relative to the torques, or when the
+//! Newton decrement is below `decrement_tolerance` relative to the objective. The solve always ends
+//! with the sweep evaluated at the returned torques, so trajectories, gradient and prices in
 //! the workspace belong to them.
 
 use std::time::Instant;

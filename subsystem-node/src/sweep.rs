@@ -1,10 +1,11 @@
-//! The stage-coupled RK4 discretisation (SPEC §4) of a *cluster* of subsystems, its cost
-//! (SPEC §5–6) and the exact discrete adjoint sweep (the paper's §4.2 costate recursion
-//! applied to the four RK4 stages).
+//! The stage-coupled RK4 discretisation (docs/model.md "Discretisation") of a *cluster* of
+//! subsystems, its cost (docs/model.md "The optimal control problem" and "Decomposition and
+//! prices") and the exact discrete adjoint sweep (the paper's §4.2 costate recursion applied to the
+//! four RK4 stages).
 //!
 //! A cluster is any set of arms, with or without the object, integrated together by one
 //! RK4 step per fine step; what a cluster does not contain comes in as exogenous stage
-//! samples. The four uses of SPEC §6 are all clusters:
+//! samples. The four uses of docs/model.md "Decomposition and prices" are all clusters:
 //!
 //! | cluster | exogenous input | objective |
 //! |---|---|---|
@@ -65,7 +66,7 @@ pub struct Inputs<'a, T> {
     pub object_price: &'a [T],
 }
 
-/// Cost of a forward pass, split as SPEC §6.
+/// Cost of a forward pass, split as docs/model.md "Decomposition and prices".
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct CostParts<T> {
     /// `sum_i J_i` over the cluster's arms.

@@ -1,5 +1,5 @@
-//! Trajectories of the coupled model (SPEC §4) for given feed-forward torques: what
-//! results report and plots show.
+//! Trajectories of the coupled model (docs/model.md "Discretisation") for given feed-forward
+//! torques: what results report and plots show.
 
 use serde::{Deserialize, Serialize};
 

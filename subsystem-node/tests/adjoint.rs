@@ -1,6 +1,6 @@
-//! Exact discrete adjoints against central finite differences (SPEC §6), the
-//! decomposition against the coupled model (SPEC §4), and the Hessian against finite
-//! differences of the gradient.
+//! Exact discrete adjoints against central finite differences (docs/model.md "Decomposition and
+//! prices"), the decomposition against the coupled model (docs/model.md "Discretisation"), and the
+//! Hessian against finite differences of the gradient.
 
 mod common;
 
@@ -309,8 +309,8 @@ fn parallel_hessian_equals_sequential() {
 }
 
 /// Feeding each subsystem the coupled model's interactions and prices reproduces the
-/// coupled trajectories, gradients and prices (SPEC §4 and §6), for every local-problem
-/// kind, at torques that are not optimal.
+/// coupled trajectories, gradients and prices (docs/model.md "Discretisation" and "Decomposition
+/// and prices"), for every local-problem kind, at torques that are not optimal.
 #[test]
 fn decomposition_reproduces_coupled_model() {
     for (name, seed) in [("dual-arm", 51u64), ("ring-4", 52), ("dual-arm-paper", 53)] {

@@ -1,5 +1,5 @@
-//! The stage-coupled RK4 of SPEC §4 against a closed form: the object alone on its
-//! springs (anchored at a fixed point) is a linear oscillator, and one classical RK4 step
+//! The stage-coupled RK4 of docs/model.md "Discretisation" against a closed form: the object alone
+//! on its springs (anchored at a fixed point) is a linear oscillator, and one classical RK4 step
 //! of `x' = F x + b` is exactly `x_e + T (x - x_e)` with `T = I + hF + (hF)^2/2 +
 //! (hF)^3/6 + (hF)^4/24` and `x_e` the equilibrium.
 

@@ -1,5 +1,5 @@
-//! The energy identity of SPEC §3 on the continuous model, at random states: with no
-//! torque, servo or friction `dE/dt = grad(E) . f(x) = 0`; with torques, a servo and
+//! The energy identity of docs/model.md "The object" on the continuous model, at random states:
+//! with no torque, servo or friction `dE/dt = grad(E) . f(x) = 0`; with torques, a servo and
 //! friction `dE/dt` equals the motor power minus the friction losses.
 
 mod common;

@@ -1,6 +1,6 @@
-//! Scenario module tests (SPEC §2, §3, §8): round trips, inverse kinematics, the
-//! springs carrying the load, ring geometry, the holding torque's static equilibrium,
-//! validation errors naming the field, and the committed `scenarios/*.toml` files.
+//! Scenario module tests (docs/model.md "The arm", "The object", "Scenarios"): round trips, inverse
+//! kinematics, the springs carrying the load, ring geometry, the holding torque's static
+//! equilibrium, validation errors naming the field, and the committed `scenarios/*.toml` files.
 //!
 //! The statics are checked against formulas written out here (and finite differences
 //! of the potential energy), not against the library's own kinematics.
@@ -14,7 +14,7 @@ use subsystem_node::scenario::{
 use subsystem_node::Error;
 
 // ---------------------------------------------------------------------------
-// Independent formulas (SPEC §2)
+// Independent formulas (docs/model.md "The arm")
 // ---------------------------------------------------------------------------
 
 /// `u(t) = R(alpha) (sigma sin t, cos t)`, written out.
@@ -384,7 +384,8 @@ fn initial_guess_is_the_holding_torque_per_arm() {
         }
     }
     // The angles are mirrored with the arm, so mirror images hold with the same torques;
-    // both links lean outward, so gravity needs negative torques (SPEC §2 signs).
+    // both links lean outward, so gravity needs negative torques (the signs of docs/model.md "The
+    // arm").
     let g = scenario("dual-arm").initial_guess();
     assert!(close(g[0], g[1], 1e-12), "{g:?}");
     assert!(g[0][0] < 0.0 && g[0][1] < 0.0, "{g:?}");
@@ -844,9 +845,9 @@ fn errors_name_the_field_in_their_message() {
 
 /// The committed files and the header each one starts with.
 const FILES: [(&str, &str); 3] = [
-    ("dual-arm", "# `dual-arm`: SPEC.md §8, the default (the paper's section 5 set-up with\n# a joint servo and a load-position term). Model: SPEC §2 (arms), §3 (object).\n"),
-    ("dual-arm-paper", "# `dual-arm-paper`: SPEC.md §8, the paper's literal problem (no servo, w_r = 0).\n# Model: SPEC §2 (arms), §3 (object).\n"),
-    ("ring-4", "# `ring-4`: SPEC.md §8 `ring-n` with n = 4 (four arms around the load).\n# Model: SPEC §2 (arms), §3 (object).\n"),
+    ("dual-arm", "# `dual-arm`: docs/model.md \"Scenarios\", the default (the paper's section 5 set-up with\n# a joint servo and a load-position term). Model: \"The arm\" and \"The object\" there.\n"),
+    ("dual-arm-paper", "# `dual-arm-paper`: docs/model.md \"Scenarios\", the paper's literal problem (no servo, w_r = 0).\n# Model: \"The arm\" and \"The object\" there.\n"),
+    ("ring-4", "# `ring-4`: docs/model.md \"Scenarios\", `ring-n` with n = 4 (four arms around the load).\n# Model: \"The arm\" and \"The object\" there.\n"),
 ];
 
 fn scenarios_dir() -> PathBuf {

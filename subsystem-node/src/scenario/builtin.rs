@@ -1,4 +1,4 @@
-//! The built-in scenarios of SPEC §8: `dual-arm`, `dual-arm-paper` and `ring-N`.
+//! The built-in scenarios of docs/model.md "Scenarios": `dual-arm`, `dual-arm-paper` and `ring-N`.
 
 use std::f64::consts::PI;
 
@@ -9,24 +9,25 @@ use super::types::{
 use super::validate::{invalid, MAX_ARMS};
 use crate::error::{Error, Result};
 
-/// Gravity (m/s^2), SPEC §1.
+/// Gravity (m/s^2), docs/model.md "Conventions".
 const GRAVITY: f64 = 9.81;
-/// Spring constant `k_s` (N/m): `K = k_s I`, SPEC §8.
+/// Spring constant `k_s` (N/m): `K = k_s I`, docs/model.md "Scenarios".
 const SPRING: f64 = 100.0;
-/// Object mass `M_o` (kg), SPEC §8.
+/// Object mass `M_o` (kg), docs/model.md "Scenarios".
 const OBJECT_MASS: f64 = 0.25;
-/// Distance `d1` between the dual-arm bases (m), SPEC §8.
+/// Distance `d1` between the dual-arm bases (m), docs/model.md "Scenarios".
 const BASE_DISTANCE: f64 = 0.7;
-/// Initial angles of both dual-arm arms (rad), SPEC §8.
+/// Initial angles of both dual-arm arms (rad), docs/model.md "Scenarios".
 const DUAL_ARM_ANGLES: [f64; 2] = [0.4880, 1.1960];
-/// Radius of the ring of bases (m), SPEC §8.
+/// Radius of the ring of bases (m), docs/model.md "Scenarios".
 const RING_RADIUS: f64 = 0.45;
-/// Joint servo of `dual-arm` and `ring-n`, SPEC §8.
+/// Joint servo of `dual-arm` and `ring-n`, docs/model.md "Scenarios".
 const SERVO: ServoSpec = ServoSpec { kp: 20.0, kd: 1.5 };
-/// `w_r` of `dual-arm` and `ring-n`, SPEC §8.
+/// `w_r` of `dual-arm` and `ring-n`, docs/model.md "Scenarios".
 const POSITION_WEIGHT: f64 = 3e4;
 
-/// The paper's Table 1 link (SPEC §8): `m = 1 kg`, `l = 0.25 m`, `k = 0.125 m`, `I = 0.005 kg m^2`.
+/// The paper's Table 1 link (docs/model.md "Scenarios"): `m = 1 kg`, `l = 0.25 m`, `k = 0.125 m`,
+/// `I = 0.005 kg m^2`.
 const LINK: LinkSpec = LinkSpec {
     mass: 1.0,
     length: 0.25,
@@ -34,8 +35,8 @@ const LINK: LinkSpec = LinkSpec {
     inertia: 0.005,
 };
 
-/// The built-in scenario `name` (SPEC §8): `dual-arm`, `dual-arm-paper`, or `ring-N`
-/// for any `N >= 2` written in decimal without leading zeros (at most
+/// The built-in scenario `name` (docs/model.md "Scenarios"): `dual-arm`, `dual-arm-paper`, or
+/// `ring-N` for any `N >= 2` written in decimal without leading zeros (at most
 /// [`MAX_ARMS`](super::MAX_ARMS) arms).
 ///
 /// Errors: [`Error::UnknownScenario`] for any other name (including `ring-0`,
@@ -134,20 +135,20 @@ fn dual_arm_with(name: &str, servo: ServoSpec, position_weight: f64) -> Result<S
     Ok(scenario)
 }
 
-/// `dual-arm` (SPEC §8, the default): two mirrored upright arms 0.7 m apart holding the
-/// load, with joint servo (`kp = 20`, `kd = 1.5`) and `w_r = 3e4` holding it at `r0`.
+/// `dual-arm` (docs/model.md "Scenarios", the default): two mirrored upright arms 0.7 m apart
+/// holding the load, with joint servo (`kp = 20`, `kd = 1.5`) and `w_r = 3e4` holding it at `r0`.
 pub fn dual_arm() -> Result<Scenario> {
     dual_arm_with("dual-arm", SERVO, POSITION_WEIGHT)
 }
 
-/// `dual-arm-paper` (SPEC §8): `dual-arm` without servo and with `w_r = 0`, the paper's
-/// literal problem (`r_ref`'s offset stays `r0`).
+/// `dual-arm-paper` (docs/model.md "Scenarios"): `dual-arm` without servo and with `w_r = 0`, the
+/// paper's literal problem (`r_ref`'s offset stays `r0`).
 pub fn dual_arm_paper() -> Result<Scenario> {
     dual_arm_with("dual-arm-paper", ServoSpec { kp: 0.0, kd: 0.0 }, 0.0)
 }
 
-/// `ring-n` (SPEC §8): `n >= 2` arms on a circle of radius 0.45 m around `r0 = (0, 0)`,
-/// base `i` at `phi_i = -pi/2 + 2 pi (i - 1/2)/n`, mounted with
+/// `ring-n` (docs/model.md "Scenarios"): `n >= 2` arms on a circle of radius 0.45 m around
+/// `r0 = (0, 0)`, base `i` at `phi_i = -pi/2 + 2 pi (i - 1/2)/n`, mounted with
 /// `alpha_i = atan2(cos phi_i, -sin phi_i)` so that their "up" axis points at `r0`,
 /// `sigma = +1`, elbow `q2 > q1`, end effectors at `r0 + K_i^{-1} (0, M_o g / n)`.
 ///

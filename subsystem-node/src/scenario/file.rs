@@ -1,13 +1,14 @@
-//! The TOML file form of a scenario (SPEC §8) and its resolution into a [`Scenario`].
+//! The TOML file form of a scenario (docs/model.md "Scenarios") and its resolution into a
+//! [`Scenario`].
 //!
 //! A file is a [`ScenarioFile`]: the same keys as [`Scenario`], one `[[arm]]` table per
 //! arm, with some numbers the loader may derive:
 //!
 //! - per arm, **either** `angles = [q1, q2]` **or** `end_effector = [x, y]` (plus an
 //!   optional `elbow = "positive" | "negative"`, default `"positive"`, meaning `q2 > q1`);
-//!   the angles then follow by inverse kinematics (SPEC §2);
+//!   the angles then follow by inverse kinematics (docs/model.md "The arm");
 //! - `object.position`: if absent, the start at which the springs carry the object's
-//!   weight, `r0 = (sum_i K_i)^{-1} (sum_i K_i p_ei - (0, M_o g))` (SPEC §8);
+//!   weight, `r0 = (sum_i K_i)^{-1} (sum_i K_i p_ei - (0, M_o g))` (docs/model.md "Scenarios");
 //! - `cost.position_reference.offset`: if absent, `r0`.
 //!
 //! Unknown keys are errors everywhere. [`Scenario::to_toml`] writes the fully resolved
@@ -32,8 +33,8 @@ fn default_period() -> f64 {
     1.0
 }
 
-/// A scenario as a TOML file holds it (SPEC §8); see the module docs for what may be
-/// left out. [`ScenarioFile::resolve`] turns it into a validated [`Scenario`].
+/// A scenario as a TOML file holds it (docs/model.md "Scenarios"); see the module docs for what may
+/// be left out. [`ScenarioFile::resolve`] turns it into a validated [`Scenario`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioFile {
@@ -42,20 +43,20 @@ pub struct ScenarioFile {
     /// Gravity `g` (m/s^2) along -y; default 9.81.
     #[serde(default = "default_gravity")]
     pub gravity: f64,
-    /// Horizon and discretisation (SPEC §4).
+    /// Horizon and discretisation (docs/model.md "Discretisation").
     pub horizon: HorizonSpec,
-    /// Cost (SPEC §5).
+    /// Cost (docs/model.md "The optimal control problem").
     pub cost: CostFile,
-    /// The object (SPEC §3).
+    /// The object (docs/model.md "The object").
     pub object: ObjectFile,
-    /// The arms (SPEC §2), one `[[arm]]` table each. Missing means none, which
+    /// The arms (docs/model.md "The arm"), one `[[arm]]` table each. Missing means none, which
     /// validation rejects with a clear message.
     #[serde(rename = "arm", default)]
     pub arms: Vec<ArmFile>,
 }
 
-/// Cost weights and references of a file (SPEC §5): [`CostSpec`] with the position
-/// reference's offset optional.
+/// Cost weights and references of a file (docs/model.md "The optimal control problem"):
+/// [`CostSpec`] with the position reference's offset optional.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CostFile {
@@ -86,7 +87,7 @@ pub struct PositionReferenceFile {
     pub period: f64,
 }
 
-/// The object of a file (SPEC §3): [`ObjectSpec`] with the position optional.
+/// The object of a file (docs/model.md "The object"): [`ObjectSpec`] with the position optional.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObjectFile {
@@ -103,7 +104,7 @@ pub struct ObjectFile {
     pub velocity: [f64; 2],
 }
 
-/// One arm of a file (SPEC §2): [`ArmSpec`] with the initial angles given either
+/// One arm of a file (docs/model.md "The arm"): [`ArmSpec`] with the initial angles given either
 /// directly or through the end effector.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -140,7 +141,7 @@ pub struct ArmFile {
 }
 
 /// Parses a scenario from TOML text, derives what was left out and validates it
-/// (SPEC §8).
+/// (docs/model.md "Scenarios").
 ///
 /// Errors: [`Error::ScenarioParse`] with toml's message (naming the key and line) for
 /// invalid TOML, unknown keys, wrong types or missing keys; [`Error::Scenario`] naming
@@ -154,7 +155,7 @@ pub fn parse_scenario(text: &str) -> Result<Scenario> {
 
 impl ScenarioFile {
     /// Derives the numbers left out (angles by inverse kinematics, the object's start,
-    /// the position reference's offset) and validates the result (SPEC §8).
+    /// the position reference's offset) and validates the result (docs/model.md "Scenarios").
     pub fn resolve(&self) -> Result<Scenario> {
         validate_arm_count(self.arms.len())?;
         let arms = self
@@ -264,8 +265,8 @@ fn resolve_arm(index: usize, arm: &ArmFile) -> Result<ArmSpec> {
 }
 
 impl Scenario {
-    /// Writes the fully resolved form as TOML (SPEC §8): every number explicit, arms in
-    /// the `angles` form, floats with full precision, so that
+    /// Writes the fully resolved form as TOML (docs/model.md "Scenarios"): every number explicit,
+    /// arms in the `angles` form, floats with full precision, so that
     /// `parse_scenario(&s.to_toml()?) == Ok(s)` for every valid `s`.
     ///
     /// Errors: [`Error::Scenario`] if `horizon.intervals` or `horizon.substeps` does not

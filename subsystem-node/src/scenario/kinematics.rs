@@ -1,6 +1,6 @@
-//! Arm kinematics and statics in plain `f64` (SPEC §2), for building and checking
+//! Arm kinematics and statics in plain `f64` (docs/model.md "The arm"), for building and checking
 //! scenarios: end effector, Jacobian, gravity torque, holding torque, inverse kinematics,
-//! and the object start where the springs carry its weight (SPEC §8).
+//! and the object start where the springs carry its weight (docs/model.md "Scenarios").
 //!
 //! With `u(t) = R(alpha) (sigma sin t, cos t)` and `u'(t) = R(alpha) (sigma cos t, -sin t)`:
 //!
@@ -15,23 +15,25 @@
 
 use super::types::{ArmSpec, Elbow};
 
-/// Counter-clockwise rotation of `v` by `angle` (SPEC §1, `R(a)`).
+/// Counter-clockwise rotation of `v` by `angle` (docs/model.md "Conventions", `R(a)`).
 pub fn rotate(angle: f64, v: [f64; 2]) -> [f64; 2] {
     let (sin, cos) = angle.sin_cos();
     [cos * v[0] - sin * v[1], sin * v[0] + cos * v[1]]
 }
 
-/// Unit vector of a link at absolute angle `t` (SPEC §2): `u(t) = R(alpha) (sigma sin t, cos t)`.
+/// Unit vector of a link at absolute angle `t` (docs/model.md "The arm"):
+/// `u(t) = R(alpha) (sigma sin t, cos t)`.
 pub fn link_direction(arm: &ArmSpec, t: f64) -> [f64; 2] {
     rotate(arm.mounting_angle, [arm.mirror * t.sin(), t.cos()])
 }
 
-/// Derivative of [`link_direction`] (SPEC §2): `u'(t) = R(alpha) (sigma cos t, -sin t)`.
+/// Derivative of [`link_direction`] (docs/model.md "The arm"):
+/// `u'(t) = R(alpha) (sigma cos t, -sin t)`.
 pub fn link_direction_derivative(arm: &ArmSpec, t: f64) -> [f64; 2] {
     rotate(arm.mounting_angle, [arm.mirror * t.cos(), -t.sin()])
 }
 
-/// End-effector position `p_e = b + l1 u(q1) + l2 u(q2)` at angles `q` (SPEC §2).
+/// End-effector position `p_e = b + l1 u(q1) + l2 u(q2)` at angles `q` (docs/model.md "The arm").
 /// `arm.angles` is not used.
 pub fn end_effector(arm: &ArmSpec, q: [f64; 2]) -> [f64; 2] {
     let u1 = link_direction(arm, q[0]);
@@ -43,8 +45,8 @@ pub fn end_effector(arm: &ArmSpec, q: [f64; 2]) -> [f64; 2] {
     ]
 }
 
-/// Jacobian `d p_e / d q = [ l1 u'(q1) | l2 u'(q2) ]` at angles `q` (SPEC §2), as rows:
-/// `jac[r][c]` is the derivative of coordinate `r` by angle `c`.
+/// Jacobian `d p_e / d q = [ l1 u'(q1) | l2 u'(q2) ]` at angles `q` (docs/model.md "The arm"), as
+/// rows: `jac[r][c]` is the derivative of coordinate `r` by angle `c`.
 pub fn jacobian(arm: &ArmSpec, q: [f64; 2]) -> [[f64; 2]; 2] {
     let d1 = link_direction_derivative(arm, q[0]);
     let d2 = link_direction_derivative(arm, q[1]);
@@ -52,7 +54,7 @@ pub fn jacobian(arm: &ArmSpec, q: [f64; 2]) -> [[f64; 2]; 2] {
     [[l1 * d1[0], l2 * d2[0]], [l1 * d1[1], l2 * d2[1]]]
 }
 
-/// Gravity torque `G(q) = g ((m1 k1 + m2 l1) gy(q1), m2 k2 gy(q2))` (SPEC §2), with
+/// Gravity torque `G(q) = g ((m1 k1 + m2 l1) gy(q1), m2 k2 gy(q2))` (docs/model.md "The arm"), with
 /// `gy(t) = sigma sin(alpha) cos t - cos(alpha) sin t`.
 pub fn gravity_torque(arm: &ArmSpec, q: [f64; 2], gravity: f64) -> [f64; 2] {
     let (sin_a, cos_a) = arm.mounting_angle.sin_cos();
@@ -65,8 +67,8 @@ pub fn gravity_torque(arm: &ArmSpec, q: [f64; 2], gravity: f64) -> [f64; 2] {
 }
 
 /// Holding torque at the arm's initial angles `q0 = arm.angles` with the object at `r0`
-/// (SPEC §8): `tau = B^{-1} (G(q0) - Jac(q0)^T K (r0 - p_e(q0)))`, `B^{-1} = [[1, 1], [0, 1]]`.
-/// It makes `dw/dt = 0` at rest; the servo's feedback is zero there.
+/// (docs/model.md "Scenarios"): `tau = B^{-1} (G(q0) - Jac(q0)^T K (r0 - p_e(q0)))`,
+/// `B^{-1} = [[1, 1], [0, 1]]`. It makes `dw/dt = 0` at rest; the servo's feedback is zero there.
 pub fn holding_torque(arm: &ArmSpec, r0: [f64; 2], gravity: f64) -> [f64; 2] {
     let q0 = arm.angles;
     let p_e = end_effector(arm, q0);
@@ -86,8 +88,8 @@ pub fn holding_torque(arm: &ArmSpec, r0: [f64; 2], gravity: f64) -> [f64; 2] {
     [u[0] + u[1], u[1]]
 }
 
-/// Absolute link angles that put the end effector at `target` (SPEC §2 kinematics),
-/// picking the `elbow` solution (`Positive`: `q2 > q1`). Uses the arm's base, mirror,
+/// Absolute link angles that put the end effector at `target` (docs/model.md "The arm",
+/// kinematics), picking the `elbow` solution (`Positive`: `q2 > q1`). Uses the arm's base, mirror,
 /// mounting angle and link lengths; `arm.angles` is not used.
 ///
 /// Errors (as a reason string) when the target is out of reach (`|d| > l1 + l2` or
@@ -134,7 +136,7 @@ pub fn inverse_kinematics(
     })
 }
 
-/// Object start at which the springs carry its weight (SPEC §8):
+/// Object start at which the springs carry its weight (docs/model.md "Scenarios"):
 /// `r0 = (sum_i K_i)^{-1} (sum_i K_i p_ei - (0, M_o g))`, with `p_ei` the arms' end
 /// effectors at their angles. `None` when `sum_i K_i` is singular (or there are no arms).
 pub fn weight_carrying_position(

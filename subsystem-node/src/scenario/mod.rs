@@ -1,13 +1,13 @@
-//! Scenarios (SPEC §8): types, built-ins, TOML loading and validation.
+//! Scenarios (docs/model.md "Scenarios"): types, built-ins, TOML loading and validation.
 //!
 //! - `types.rs`: the resolved [`Scenario`], the only form the numerical core accepts;
 //! - [`ScenarioFile`]: what a TOML file holds, with derivable numbers optional;
 //!   [`parse_scenario`] parses, resolves and validates text, [`Scenario::to_toml`]
 //!   writes the fully resolved form back;
-//! - [`builtin`]: `dual-arm`, `dual-arm-paper`, `ring-N` (SPEC §8);
+//! - [`builtin`]: `dual-arm`, `dual-arm-paper`, `ring-N` (docs/model.md "Scenarios");
 //! - [`Scenario::validate`]: every rule, errors naming the TOML path of the field;
-//! - [`kinematics`]: plain `f64` kinematics and statics of SPEC §2 used to resolve and
-//!   check scenarios (end effector, inverse kinematics, holding torque).
+//! - [`kinematics`]: plain `f64` kinematics and statics of docs/model.md "The arm" used to resolve
+//!   and check scenarios (end effector, inverse kinematics, holding torque).
 //!
 //! No I/O: scenarios are parsed from `&str`; reading files is the binaries' job.
 
@@ -26,7 +26,7 @@ pub use types::*;
 pub use validate::{MAX_ARMS, MAX_GRID_POINTS, SYMMETRY_TOLERANCE};
 
 impl Scenario {
-    /// The initial guess of SPEC §8: per arm, the holding torque
+    /// The initial guess of docs/model.md "Scenarios": per arm, the holding torque
     /// `tau_ff = B^{-1} (G(q0) - Jac(q0)^T K (r0 - p_e(q0)))` at the initial state, the
     /// same for every control interval (callers repeat it `horizon.intervals` times).
     pub fn initial_guess(&self) -> Vec<[f64; 2]> {

@@ -1,4 +1,4 @@
-//! Scenario types: every number of SPEC.md §8, as read from (and written to) TOML.
+//! Scenario types: every number of docs/model.md "Scenarios", as read from (and written to) TOML.
 //!
 //! A [`ScenarioFile`] is what a TOML file holds; some numbers may be left for the
 //! loader to derive (an arm's angles from its end effector by inverse kinematics, the
@@ -8,7 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// One link of a two-link arm (SPEC §2).
+/// One link of a two-link arm (docs/model.md "The arm").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LinkSpec {
@@ -22,7 +22,8 @@ pub struct LinkSpec {
     pub inertia: f64,
 }
 
-/// Joint PD servo around the initial angles (SPEC §2); `kp = kd = 0` is the open-loop arm.
+/// Joint PD servo around the initial angles (docs/model.md "The arm"); `kp = kd = 0` is the
+/// open-loop arm.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ServoSpec {
@@ -36,7 +37,7 @@ pub struct ServoSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Elbow {
-    /// `q2 > q1` (the SPEC's ring arms).
+    /// `q2 > q1` (the ring arms of docs/model.md "Scenarios").
     #[default]
     Positive,
     /// `q2 < q1`.
@@ -65,7 +66,7 @@ fn gravity() -> f64 {
     9.81
 }
 
-/// Horizon and discretisation (SPEC §4).
+/// Horizon and discretisation (docs/model.md "Discretisation").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HorizonSpec {
@@ -77,7 +78,7 @@ pub struct HorizonSpec {
     pub substeps: usize,
 }
 
-/// Cost weights and references (SPEC §5).
+/// Cost weights and references (docs/model.md "The optimal control problem").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CostSpec {
@@ -93,7 +94,7 @@ pub struct CostSpec {
     pub position_reference: ReferenceSpec,
 }
 
-/// The object (SPEC §3), resolved.
+/// The object (docs/model.md "The object"), resolved.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObjectSpec {
@@ -109,7 +110,7 @@ pub struct ObjectSpec {
     pub velocity: [f64; 2],
 }
 
-/// One arm (SPEC §2), resolved.
+/// One arm (docs/model.md "The arm"), resolved.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmSpec {

@@ -1,9 +1,10 @@
-//! Scenario validation (SPEC §2, §3, §4, §5, §8): every rule returns
-//! [`Error::Scenario`] whose `field` is the TOML path of the offending entry, for
-//! example `arm[1].links[0].mass`, `horizon.substeps`, `object.mass`.
+//! Scenario validation (docs/model.md: "The arm", "The object", "Discretisation", "The optimal
+//! control problem", "Scenarios"): every rule returns [`Error::Scenario`] whose `field` is the TOML
+//! path of the offending entry, for example `arm[1].links[0].mass`, `horizon.substeps`,
+//! `object.mass`.
 //!
 //! Arm and link indices in these paths are **0-based** (`arm[0]` is the first `[[arm]]`
-//! table of the file, SPEC's arm `i = 1`).
+//! table of the file, docs/model.md's arm `i = 1`).
 
 use super::types::{
     ArmSpec, CostSpec, HorizonSpec, LinkSpec, ObjectSpec, ReferenceSpec, Scenario, ServoSpec,
@@ -77,8 +78,9 @@ fn non_negative2(field: &str, v: [f64; 2]) -> Result<()> {
 }
 
 impl Scenario {
-    /// Checks every rule of a resolved scenario (SPEC §2-§5, §8); the error's `field` is
-    /// the TOML path of the first offending entry (arm indices 0-based).
+    /// Checks every rule of a resolved scenario (docs/model.md "The arm" .. "The optimal control
+    /// problem", "Scenarios"); the error's `field` is the TOML path of the first offending entry
+    /// (arm indices 0-based).
     ///
     /// Rules: a non-empty name; finite gravity (0 allowed); 1 to [`MAX_ARMS`] arms; every
     /// number finite; masses, lengths, inertias, interval count and length, substeps and
