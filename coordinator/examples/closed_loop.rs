@@ -1,4 +1,4 @@
-//! The closed loop of SPEC §10 in one process, centralised and hierarchical side by side:
+//! The closed loop of docs/model.md "Receding horizon" in one process, centralised and hierarchical side by side:
 //! `cargo run --release -p coordinator --example closed_loop -- [SCENARIO] [STEPS]
 //! [--plain-warm-steps] [--iterations-per-step I]`.
 //!

@@ -1,4 +1,4 @@
-//! The closed loop of SPEC §10 in one process: each step `k` the plant's state is
+//! The closed loop of docs/model.md "Receding horizon" in one process: each step `k` the plant's state is
 //! measured, a [`Controller`] plans the step's OCP from it (warm-started from the last
 //! plan shifted by one interval), and the plant applies every arm's first interval.
 //!
@@ -8,7 +8,7 @@
 //! plans' arrival times.
 //!
 //! Two controllers: [`Centralized`] (the reference: the whole problem solved in one
-//! process, [`solve_centralized`]) and [`Hierarchical`] (the coordination of SPEC §7
+//! process, [`solve_centralized`]) and [`Hierarchical`] (the coordination of docs/model.md "Coordination"
 //! over any [`StepTransport`], [`coordinate_from`]); both converge to the same step
 //! optimum, so the two loops agree to rounding. A controller may stop each step after a
 //! fixed number of outer iterations ([`ClosedLoopOptions::iterations_per_step`], the
@@ -33,7 +33,7 @@ use crate::coordination::{
 use crate::error::{Error, Result};
 use crate::transport::{InProcess, Transport};
 
-/// What a controller is given at step `k` (SPEC §10 step 2).
+/// What a controller is given at step `k` (docs/model.md "Receding horizon" step 2).
 #[derive(Debug, Clone, Copy)]
 pub struct StepInput<'a> {
     /// The step `k`, from 0.
@@ -43,7 +43,7 @@ pub struct StepInput<'a> {
     pub problem: &'a Problem,
     /// The measured state `x(t_k)`, for controllers whose subsystems need it.
     pub measured: &'a SystemState,
-    /// The warm start: the last plan shifted by one interval (the guess of SPEC §8 at
+    /// The warm start: the last plan shifted by one interval (the guess of docs/model.md "Scenarios" at
     /// `k = 0`), per arm `2N`, concatenated.
     pub warm_start: &'a [f64],
     /// Stop after this many outer iterations (the real-time iteration); `None`: solve
@@ -59,7 +59,7 @@ pub struct StepPlan {
     pub torques: Vec<f64>,
     /// How the solve ended (a step that did not converge still applies its plan).
     pub status: SolveStatus,
-    /// Outer iterations (SPEC §10: the coordination iterations after the start,
+    /// Outer iterations (docs/model.md "Receding horizon": the coordination iterations after the start,
     /// continuation stages included; the centralised Newton iterations).
     pub iterations: usize,
     /// Rounds with the subsystems (0 for a centralised solve).
@@ -138,8 +138,8 @@ impl StepTransport for InProcess {
 
 /// The hierarchical controller: each step, the subsystems take the measured state
 /// ([`StepTransport::begin_step`], their solver state kept across steps) and the
-/// coordination of SPEC §7 ([`coordinate_from`]) starts from the consistent predictions
-/// of the warm start (one coupled sweep of the step's problem: SPEC §10's "recompute").
+/// coordination of docs/model.md "Coordination" ([`coordinate_from`]) starts from the consistent predictions
+/// of the warm start (one coupled sweep of the step's problem: docs/model.md "Receding horizon"'s "recompute").
 #[derive(Debug)]
 pub struct Hierarchical<T> {
     /// The subsystems.
@@ -254,7 +254,7 @@ impl ClosedLoopOptions {
     }
 }
 
-/// One step of the loop (SPEC §10, "per step, report").
+/// One step of the loop (docs/model.md "Receding horizon", "per step, report").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StepReport {
     /// The step `k`.
@@ -287,7 +287,7 @@ pub struct ClosedLoopResult {
     pub controller: String,
     /// Every step.
     pub steps: Vec<StepReport>,
-    /// `J_cl` of SPEC §10.
+    /// `J_cl` of docs/model.md "Receding horizon".
     pub closed_loop_cost: f64,
     /// The torque terms of `J_cl`.
     pub torque_cost: f64,
@@ -321,7 +321,7 @@ impl ClosedLoopResult {
     }
 }
 
-/// Runs the closed loop of SPEC §10 on the scenario's plant with `controller` for
+/// Runs the closed loop of docs/model.md "Receding horizon" on the scenario's plant with `controller` for
 /// `options.steps` steps, lockstep.
 ///
 /// Errors: [`Error::Setting`] for bad options, [`Error::Core`] for a bad scenario,

@@ -37,7 +37,7 @@ pub enum Error {
     /// of a wrong answer).
     #[error("coordination invariant broken: {0}")]
     Invariant(String),
-    /// A step of the closed loop (SPEC §10) could not run; `source` names the subsystem
+    /// A step of the closed loop (docs/model.md "Receding horizon") could not run; `source` names the subsystem
     /// or setting at fault.
     #[error("closed-loop step {step}: {source}")]
     Step {

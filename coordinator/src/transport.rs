@@ -13,7 +13,8 @@ use crate::error::{Error, Result};
 /// What a request asks of a subsystem.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum RequestKind {
-    /// Solve the local problem for these predictions and report (a round of SPEC §7).
+    /// Solve the local problem for these predictions and report (a round of docs/model.md
+    /// "Coordination").
     #[default]
     Solve,
     /// Report the directional derivative of the last response along these prediction
@@ -127,7 +128,7 @@ impl InProcess {
         Ok(())
     }
 
-    /// Starts closed-loop step `step` (SPEC §10) on every local problem: each takes the
+    /// Starts closed-loop step `step` (docs/model.md "Receding horizon") on every local problem: each takes the
     /// part of `measured` its subsystem receives ([`Measurement::of`]) and keeps its
     /// solver state (see [`LocalProblem::begin_step`]).
     pub fn begin_step(&mut self, step: usize, measured: &SystemState) -> Result<()> {

@@ -1,4 +1,4 @@
-//! The closed loop of SPEC §10 in one process: the hierarchical loop (coordination over
+//! The closed loop of docs/model.md "Receding horizon" in one process: the hierarchical loop (coordination over
 //! the in-process transport, the subsystems' state kept across steps) against the
 //! centralised loop on the same plant, across a push; the asymmetric response to a
 //! sideways push; the real-time iteration; settings and failures named by step.

@@ -34,7 +34,7 @@ pub enum Error {
     /// stage than the last solve's, or one stage announced with two weights.
     #[error("continuation stage: {0}")]
     Stage(String),
-    /// A closed-loop step (SPEC §10) a local problem cannot take: a measurement it needs
+    /// A closed-loop step (docs/model.md "Receding horizon") a local problem cannot take: a measurement it needs
     /// is missing, or the step goes back.
     #[error("closed-loop step: {0}")]
     Step(String),

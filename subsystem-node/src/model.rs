@@ -1,4 +1,4 @@
-//! Continuous-time models of SPEC §2 (arm) and §3 (object), with their exact
+//! Continuous-time models of docs/model.md "The arm" and "The object", with their exact
 //! vector-Jacobian products (the building blocks of the adjoint sweep).
 //!
 //! Arm state `x = (q1, q2, w1, w2)`, absolute link angles. With
@@ -54,7 +54,7 @@ impl<T: Real> ArmTrig<T> {
     }
 }
 
-/// One arm with every derived constant of SPEC §2 precomputed.
+/// One arm with every derived constant of docs/model.md "The arm" precomputed.
 #[derive(Debug, Clone)]
 pub struct ArmModel {
     /// Base position `b`.
@@ -83,11 +83,11 @@ pub struct ArmModel {
     pub stiffness: [[f64; 2]; 2],
     kp: f64,
     kd: f64,
-    /// The servo's set point `q0`: the scenario's initial angles (SPEC §2), which stay the
-    /// set point in the closed loop (SPEC §10) when the horizon starts elsewhere.
+    /// The servo's set point `q0`: the scenario's initial angles (docs/model.md "The arm"), which stay the
+    /// set point in the closed loop (docs/model.md "Receding horizon") when the horizon starts elsewhere.
     pub q0: [f64; 2],
     /// The horizon's initial state `(q1, q2, w1, w2)`: the scenario's `(q0, w0)`, or a
-    /// closed-loop step's measured state (SPEC §10).
+    /// closed-loop step's measured state (docs/model.md "Receding horizon").
     pub initial: [f64; 4],
 }
 
@@ -342,7 +342,7 @@ impl ArmModel {
         x_bar[1] -= d_bar;
     }
 
-    /// Mechanical energy of the arm: kinetic plus gravitational (SPEC §3).
+    /// Mechanical energy of the arm: kinetic plus gravitational (docs/model.md "The object").
     pub fn energy<T: Real>(&self, x: &[T; 4]) -> T {
         let (s1, c1) = x[0].sin_cos();
         let (s2, c2) = x[1].sin_cos();
@@ -366,7 +366,7 @@ impl ArmModel {
     }
 }
 
-/// The object of SPEC §3.
+/// The object of docs/model.md "The object".
 #[derive(Debug, Clone)]
 pub struct ObjectModel {
     /// Mass `M_o`.
@@ -438,7 +438,7 @@ impl ObjectModel {
     }
 }
 
-/// A reference of SPEC §5 at time `t`: `offset + amplitude sin(2 pi t / period)`,
+/// A reference of docs/model.md "The optimal control problem" at time `t`: `offset + amplitude sin(2 pi t / period)`,
 /// componentwise.
 pub fn reference_at(r: &crate::scenario::ReferenceSpec, t: f64) -> [f64; 2] {
     let ph = (2.0 * std::f64::consts::PI * t / r.period).sin();
@@ -448,7 +448,7 @@ pub fn reference_at(r: &crate::scenario::ReferenceSpec, t: f64) -> [f64; 2] {
     ]
 }
 
-/// All models of a scenario plus the discretisation and cost data (SPEC §4–5).
+/// All models of a scenario plus the discretisation and cost data (docs/model.md "Discretisation" to "The optimal control problem").
 #[derive(Debug, Clone)]
 pub struct Problem {
     /// The scenario this came from.

@@ -17,7 +17,8 @@ use crate::sweep::{Cluster, CostParts, Inputs, Sweep};
 pub const HESSIAN_LANES: usize = 10;
 type HDual = Dual<HESSIAN_LANES>;
 
-/// Exogenous inputs of a cluster problem (SPEC §6), owned. Empty vectors mean zero.
+/// Exogenous inputs of a cluster problem (docs/model.md "Decomposition and prices"), owned. Empty
+/// vectors mean zero.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Exogenous {
     /// Without the object: per cluster arm, the object position it sees (`2 * samples`).
@@ -117,7 +118,7 @@ impl Ocp {
     }
 
     /// Takes the models and references of `problem`, another step of the same scenario
-    /// (SPEC §10), into every workspace; see [`Sweep::set_models`].
+    /// (docs/model.md "Receding horizon"), into every workspace; see [`Sweep::set_models`].
     pub fn set_models(&mut self, problem: &Problem) -> crate::Result<()> {
         self.sweep.set_models(problem)?;
         if let Some(dual) = self.dual.as_mut() {

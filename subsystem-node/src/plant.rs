@@ -1,5 +1,5 @@
-//! The plant of the closed loop (SPEC §10): the coupled discrete model itself (all arms
-//! and the object stacked, one classical RK4 step per fine step `h`, SPEC §4), with the
+//! The plant of the closed loop (docs/model.md "Receding horizon"): the coupled discrete model itself (all arms
+//! and the object stacked, one classical RK4 step per fine step `h`, docs/model.md "Discretisation"), with the
 //! scenario's plant changes, which the controller's model does not know:
 //!
 //! - **pushes**: on the plant's fine steps `round(t_push/h) <= j < round((t_push +
@@ -152,7 +152,7 @@ impl Plant {
         }
     }
 
-    /// The measured state of the current step (SPEC §10 step 1): the true state plus the
+    /// The measured state of the current step (docs/model.md "Receding horizon" step 1): the true state plus the
     /// step's noise (see the module docs); channels whose deviation is 0 are exact. The
     /// same step measures the same numbers however often it is asked.
     pub fn measure(&self) -> SystemState {
@@ -181,7 +181,7 @@ impl Plant {
         measured
     }
 
-    /// Applies one control interval (SPEC §10 step 3): arm `i`'s feed-forward torque
+    /// Applies one control interval (docs/model.md "Receding horizon" step 3): arm `i`'s feed-forward torque
     /// `tau_ff[i]` held for `s` fine steps, the servo acting on the plant's state.
     ///
     /// Errors: [`Error::Dimension`] for another number of arms, [`Error::NonFinite`]
@@ -209,7 +209,7 @@ impl Plant {
         Ok(())
     }
 
-    /// The closed-loop cost `J_cl` so far, split as SPEC §6: `arms` the torque terms,
+    /// The closed-loop cost `J_cl` so far, split as docs/model.md "Decomposition and prices": `arms` the torque terms,
     /// `object` the force and position terms.
     pub fn cost(&self) -> CostParts<f64> {
         self.cost
@@ -258,7 +258,7 @@ impl Plant {
     }
 
     /// One fine step: classical RK4 of the stacked system, each stage with its own
-    /// spring force and the push of this step (SPEC §4, §10), then the cost terms.
+    /// spring force and the push of this step (docs/model.md "Discretisation", "Receding horizon"), then the cost terms.
     fn fine_step(&mut self, tau_ff: &[[f64; 2]]) {
         let arms = &self.problem.arms;
         let na = arms.len();

@@ -1,8 +1,8 @@
-//! The receding-horizon loop of SPEC §10, the parts that need no plant and no
+//! The receding-horizon loop of docs/model.md "Receding horizon", the parts that need no plant and no
 //! transport: the measured state, the step-`k` optimal control problem, the warm start
 //! shifted by one interval, and which plan a paced plant applies.
 //!
-//! **Step `k`** (`t_k = k T`) solves the OCP of SPEC §5 with
+//! **Step `k`** (`t_k = k T`) solves the OCP of docs/model.md "The optimal control problem" with
 //! - the initial state `x(t_k)`, measured (every arm's `q, w`, the object's `r, v`);
 //! - the references at absolute time, `f_m(t_k + t)`, `r_ref(t_k + t)`: on the plant's
 //!   fine grid, sample `j` of step `k` is at `(k s + j) h`, the time the plant's fine
@@ -18,7 +18,7 @@ use crate::local::{LocalKind, Subsystem};
 use crate::model::{reference_at, Problem};
 use crate::scenario::Scenario;
 
-/// The state of the whole system at one instant (SPEC §10 step 1): what the plant
+/// The state of the whole system at one instant (docs/model.md "Receding horizon" step 1): what the plant
 /// integrates and, with noise, what it measures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SystemState {
@@ -65,7 +65,7 @@ fn check_finite(subsystem: Subsystem, x: &[f64; 4]) -> Result<()> {
     }
 }
 
-/// What one subsystem receives of a measured state (SPEC §10 step 1): arm `i` its own
+/// What one subsystem receives of a measured state (docs/model.md "Receding horizon" step 1): arm `i` its own
 /// `q_i, w_i`, and the object's `r, v` where its local problem carries a copy of the
 /// object (the object-aware default); the object node its `r, v`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -94,7 +94,7 @@ impl Measurement {
 }
 
 impl Problem {
-    /// The OCP of closed-loop step `step` (SPEC §10 step 2): the scenario's problem
+    /// The OCP of closed-loop step `step` (docs/model.md "Receding horizon" step 2): the scenario's problem
     /// starting from the measured state `measured` at `t_k = step T`, with the
     /// references at absolute time and the servo set points at the scenario's `q0`.
     ///
@@ -112,7 +112,7 @@ impl Problem {
     }
 
     /// Evaluates the references of step `step`: sample `j` at time `(step s + j) h`
-    /// (SPEC §10). Step 0 is the scenario's own problem, bit for bit.
+    /// (docs/model.md "Receding horizon"). Step 0 is the scenario's own problem, bit for bit.
     pub fn set_step(&mut self, step: usize) {
         let first = step.saturating_mul(self.substeps);
         let cost = &self.scenario.cost;
@@ -147,7 +147,7 @@ impl Problem {
     }
 }
 
-/// The warm start of the next step (SPEC §10 step 2), in place: every arm's plan (`2N`
+/// The warm start of the next step (docs/model.md "Receding horizon" step 2), in place: every arm's plan (`2N`
 /// numbers per arm, concatenated) shifted by one interval, `tau[j] = tau[j + 1]` for
 /// `j = 0 .. N-2`, the last interval kept.
 ///
@@ -167,8 +167,8 @@ pub fn shift_torques(tau: &mut [f64], intervals: usize) -> Result<()> {
     Ok(())
 }
 
-/// A predicted interaction or price sequence (`4 Nf + 1` two-vectors, SPEC §4) shifted
-/// by one interval in place (SPEC §10 step 2): new sample `i` = old sample `i + 4s` for
+/// A predicted interaction or price sequence (`4 Nf + 1` two-vectors, docs/model.md "Discretisation") shifted
+/// by one interval in place (docs/model.md "Receding horizon" step 2): new sample `i` = old sample `i + 4s` for
 /// `i <= 4 (Nf - s)`, and the last `4s` samples equal to old sample `4 Nf`.
 ///
 /// Errors: [`Error::Dimension`] for a sequence of another length, or `substeps` more
@@ -219,7 +219,7 @@ pub enum AppliedPlan {
         /// Which of its intervals (0 = its first).
         interval: usize,
     },
-    /// No plan yet: the initial guess of SPEC §8.
+    /// No plan yet: the initial guess of docs/model.md "Scenarios".
     Guess,
 }
 
@@ -233,7 +233,7 @@ pub struct PlanChoice {
     pub missed: bool,
 }
 
-/// The real-time rule of SPEC §10: at step `step`, measured at wall time `step *
+/// The real-time rule of docs/model.md "Receding horizon": at step `step`, measured at wall time `step *
 /// period`, the plant waits for the step's plan until its deadline, `period` after the
 /// measurement. If that plan has arrived by then (at the deadline counts as in time) it
 /// applies its first interval; otherwise it counts a miss and applies the most recent

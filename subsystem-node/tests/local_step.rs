@@ -1,4 +1,4 @@
-//! A local problem across closed-loop steps (SPEC §10): after `begin_step` it answers
+//! A local problem across closed-loop steps (docs/model.md "Receding horizon"): after `begin_step` it answers
 //! as a local problem built for the step's problem, with its torques shifted, its
 //! continuation back at stage 0, its Hessian model kept; bad measurements and steps are
 //! refused and change nothing.

@@ -1,7 +1,7 @@
-//! The plant of the closed loop (SPEC §10) against the model: with no push and no
+//! The plant of the closed loop (docs/model.md "Receding horizon") against the model: with no push and no
 //! mismatch an interval of the plant ends bit for bit where a plan predicts, and the
 //! closed-loop cost along a horizon is the OCP's `J`; pushes act on exactly the fine
-//! steps SPEC §10 names and add; a heavier plant load sags; the noise is reproducible
+//! steps docs/model.md "Receding horizon" names and add; a heavier plant load sags; the noise is reproducible
 //! from its seed and never touches the plant's own state.
 
 mod common;

@@ -1,4 +1,4 @@
-//! The receding horizon's pieces without a plant (SPEC §10): the step-`k` problem
+//! The receding horizon's pieces without a plant (docs/model.md "Receding horizon"): the step-`k` problem
 //! (measured initial state, references at absolute time, servo set points at the
 //! scenario's `q0`), the warm start shifted by one interval, and the plan a paced plant
 //! applies.

@@ -1,4 +1,4 @@
-//! The closed loop's scenario fields (SPEC §10): `[mpc] steps`, `[plant] object_mass`,
+//! The closed loop's scenario fields (docs/model.md "Receding horizon"): `[mpc] steps`, `[plant] object_mass`,
 //! `[[plant.push]]` and `[plant.noise]`: defaults, built-ins, printing, and every bad
 //! value refused with its TOML path.
 

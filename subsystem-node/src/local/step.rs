@@ -1,7 +1,7 @@
-//! A local problem across the steps of the closed loop (SPEC §10): each step it is told
+//! A local problem across the steps of the closed loop (docs/model.md "Receding horizon"): each step it is told
 //! its new measured initial state and moves its references on to the step's time, and
 //! it keeps what serves the next solve: its torques, shifted by one interval (the warm
-//! start of SPEC §10 step 2), and its last exact Hessian as the first model of the next
+//! start of docs/model.md "Receding horizon" step 2), and its last exact Hessian as the first model of the next
 //! solve (exact at no point of the new problem, so convergence still waits for a
 //! Hessian formed there).
 

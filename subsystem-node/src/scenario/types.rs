@@ -1,4 +1,4 @@
-//! Scenario types: every number of SPEC.md §8 and of the closed loop (§10), as read from
+//! Scenario types: every number of docs/model.md "Scenarios" and of the closed loop ("Receding horizon"), as read from
 //! (and written to) TOML.
 //!
 //! A [`ScenarioFile`] is what a TOML file holds; some numbers may be left for the
@@ -9,7 +9,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// One link of a two-link arm (SPEC §2).
+/// One link of a two-link arm (docs/model.md "The arm").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LinkSpec {
@@ -23,7 +23,8 @@ pub struct LinkSpec {
     pub inertia: f64,
 }
 
-/// Joint PD servo around the initial angles (SPEC §2); `kp = kd = 0` is the open-loop arm.
+/// Joint PD servo around the initial angles (docs/model.md "The arm"); `kp = kd = 0` is the
+/// open-loop arm.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
 pub struct ServoSpec {
@@ -37,7 +38,7 @@ pub struct ServoSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "kebab-case")]
 pub enum Elbow {
-    /// `q2 > q1` (the SPEC's ring arms).
+    /// `q2 > q1` (the ring arms of docs/model.md "Scenarios").
     #[default]
     Positive,
     /// `q2 < q1`.
@@ -66,7 +67,7 @@ fn gravity() -> f64 {
     9.81
 }
 
-/// Horizon and discretisation (SPEC §4).
+/// Horizon and discretisation (docs/model.md "Discretisation").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct HorizonSpec {
@@ -78,7 +79,7 @@ pub struct HorizonSpec {
     pub substeps: usize,
 }
 
-/// Cost weights and references (SPEC §5).
+/// Cost weights and references (docs/model.md "The optimal control problem").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CostSpec {
@@ -94,7 +95,7 @@ pub struct CostSpec {
     pub position_reference: ReferenceSpec,
 }
 
-/// The object (SPEC §3), resolved.
+/// The object (docs/model.md "The object"), resolved.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObjectSpec {
@@ -110,7 +111,7 @@ pub struct ObjectSpec {
     pub velocity: [f64; 2],
 }
 
-/// One arm (SPEC §2), resolved.
+/// One arm (docs/model.md "The arm"), resolved.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmSpec {
@@ -138,7 +139,7 @@ pub struct ArmSpec {
     pub servo: ServoSpec,
 }
 
-/// The receding-horizon loop (SPEC §10).
+/// The receding-horizon loop (docs/model.md "Receding horizon").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MpcSpec {
@@ -148,7 +149,7 @@ pub struct MpcSpec {
     pub steps: usize,
 }
 
-/// Closed-loop steps of a scenario that does not say (SPEC §10: every built-in states 20).
+/// Closed-loop steps of a scenario that does not say (docs/model.md "Receding horizon": every built-in states 20).
 pub const DEFAULT_STEPS: usize = 20;
 
 fn default_steps() -> usize {
@@ -163,7 +164,7 @@ impl Default for MpcSpec {
     }
 }
 
-/// A push on the object (SPEC §10): the force `force` (N) added to the plant object's
+/// A push on the object (docs/model.md "Receding horizon"): the force `force` (N) added to the plant object's
 /// force balance on the plant's fine steps `j` with
 /// `round(start/h) <= j < round((start + duration)/h)` (see [`PushSpec::fine_steps`]).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -178,7 +179,7 @@ pub struct PushSpec {
 }
 
 impl PushSpec {
-    /// The plant's fine steps the push acts on, `first .. end` (SPEC §10): `first =
+    /// The plant's fine steps the push acts on, `first .. end` (docs/model.md "Receding horizon"): `first =
     /// round(start/h)`, `end = round((start + duration)/h)`, rounding half away from
     /// zero, for the fine step `h` (s). Saturates at `usize::MAX` for pushes beyond any
     /// loop.
@@ -190,7 +191,7 @@ impl PushSpec {
     }
 }
 
-/// Standard deviations of the measurement noise (SPEC §10), zero-mean Gaussian on the
+/// Standard deviations of the measurement noise (docs/model.md "Receding horizon"), zero-mean Gaussian on the
 /// measured state, drawn by the plant from `seed`. Zero everywhere: no noise.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -212,7 +213,7 @@ pub struct NoiseSpec {
     pub object_velocity: f64,
 }
 
-/// How the plant of the closed loop differs from the controller's model (SPEC §10).
+/// How the plant of the closed loop differs from the controller's model (docs/model.md "Receding horizon").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PlantSpec {
@@ -242,9 +243,9 @@ pub struct Scenario {
     pub cost: CostSpec,
     /// The object.
     pub object: ObjectSpec,
-    /// The receding-horizon loop (SPEC §10).
+    /// The receding-horizon loop (docs/model.md "Receding horizon").
     pub mpc: MpcSpec,
-    /// The plant of the loop (SPEC §10).
+    /// The plant of the loop (docs/model.md "Receding horizon").
     pub plant: PlantSpec,
     /// The arms, `m - 1 >= 1` of them.
     #[serde(rename = "arm")]

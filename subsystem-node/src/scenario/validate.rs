@@ -1,9 +1,10 @@
-//! Scenario validation (SPEC §2, §3, §4, §5, §8): every rule returns
-//! [`Error::Scenario`] whose `field` is the TOML path of the offending entry, for
-//! example `arm[1].links[0].mass`, `horizon.substeps`, `object.mass`.
+//! Scenario validation (docs/model.md: "The arm", "The object", "Discretisation", "The optimal
+//! control problem", "Scenarios"): every rule returns [`Error::Scenario`] whose `field` is the TOML
+//! path of the offending entry, for example `arm[1].links[0].mass`, `horizon.substeps`,
+//! `object.mass`.
 //!
 //! Arm and link indices in these paths are **0-based** (`arm[0]` is the first `[[arm]]`
-//! table of the file, SPEC's arm `i = 1`).
+//! table of the file, docs/model.md's arm `i = 1`).
 
 use super::types::{
     ArmSpec, CostSpec, HorizonSpec, LinkSpec, MpcSpec, NoiseSpec, ObjectSpec, PlantSpec, PushSpec,
@@ -25,7 +26,7 @@ pub const MAX_ARMS: usize = 1000;
 /// its dense matrices grow with `intervals^2` on top.
 pub const MAX_GRID_POINTS: usize = 1_000_000;
 
-/// Most closed-loop steps a scenario may ask for (SPEC §10; with the default `T = 0.1 s`,
+/// Most closed-loop steps a scenario may ask for (docs/model.md "Receding horizon"; with the default `T = 0.1 s`,
 /// a loop of 10 000 s).
 pub const MAX_STEPS: usize = 100_000;
 
@@ -90,15 +91,16 @@ fn non_negative2(field: &str, v: [f64; 2]) -> Result<()> {
 }
 
 impl Scenario {
-    /// Checks every rule of a resolved scenario (SPEC §2-§5, §8); the error's `field` is
-    /// the TOML path of the first offending entry (arm indices 0-based).
+    /// Checks every rule of a resolved scenario (docs/model.md "The arm" .. "The optimal control
+    /// problem", "Scenarios"); the error's `field` is the TOML path of the first offending entry
+    /// (arm indices 0-based).
     ///
     /// Rules: a non-empty name; finite gravity (0 allowed); 1 to [`MAX_ARMS`] arms; every
     /// number finite; masses, lengths, inertias, interval count and length, substeps and
     /// reference periods positive; `0 < com <= length`; mirror exactly `+1` or `-1`;
     /// friction, servo gains and weights `>= 0`; stiffness symmetric and positive
     /// definite; `intervals * substeps <= MAX_GRID_POINTS`; the closed loop's rules
-    /// (SPEC §10): 1 to [`MAX_STEPS`] steps with `steps * substeps <= MAX_GRID_POINTS`, a
+    /// (docs/model.md "Receding horizon"): 1 to [`MAX_STEPS`] steps with `steps * substeps <= MAX_GRID_POINTS`, a
     /// positive plant object mass, pushes with a start `>= 0`, a positive duration that
     /// covers at least one fine step and a finite force, noise deviations `>= 0`.
     pub fn validate(&self) -> Result<()> {
@@ -260,7 +262,7 @@ pub(crate) fn validate_arm(index: usize, arm: &ArmSpec) -> Result<()> {
     finite2(&format!("arm[{index}].angles"), arm.angles)
 }
 
-/// The loop's length (SPEC §10): `1 <= steps <= MAX_STEPS`, and the plant's fine grid,
+/// The loop's length (docs/model.md "Receding horizon"): `1 <= steps <= MAX_STEPS`, and the plant's fine grid,
 /// `steps * substeps` points that the loop records, at most [`MAX_GRID_POINTS`].
 pub(crate) fn validate_mpc(mpc: &MpcSpec, horizon: &HorizonSpec) -> Result<()> {
     let field = "mpc.steps";
@@ -285,7 +287,7 @@ pub(crate) fn validate_mpc(mpc: &MpcSpec, horizon: &HorizonSpec) -> Result<()> {
     }
 }
 
-/// The plant's changes (SPEC §10): mass, pushes, noise. `horizon` must be valid (the
+/// The plant's changes (docs/model.md "Receding horizon"): mass, pushes, noise. `horizon` must be valid (the
 /// pushes are checked against its fine step).
 pub(crate) fn validate_plant(plant: &PlantSpec, horizon: &HorizonSpec) -> Result<()> {
     positive("plant.object_mass", plant.object_mass)?;
