@@ -18,13 +18,7 @@ fn bench(c: &mut Criterion) {
         });
     }
     let p = Problem::new(&builtin("dual-arm").unwrap());
-    for method in [
-        Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
-        Method::NewtonKrylov { krylov: 40 },
-    ] {
+    for method in [Method::named("anderson").unwrap(), Method::default()] {
         c.bench_function(
             &format!("dual-arm/hierarchical_{}_in_process", method.name()),
             |b| {

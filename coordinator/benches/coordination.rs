@@ -36,19 +36,6 @@ use subsystem_node::model::Problem;
 use subsystem_node::scenario::builtin;
 use subsystem_node::trajectory::coupled_trajectory;
 
-/// The methods with the defaults of `launch compare`.
-const METHODS: [Method; 6] = [
-    Method::Anderson {
-        depth: 10,
-        omega: None,
-    },
-    Method::Relaxation { omega: None },
-    Method::NewtonKrylov { krylov: 40 },
-    Method::Newton { krylov: 40 },
-    Method::Gradient,
-    Method::Paper { omega: None },
-];
-
 fn same(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
@@ -280,12 +267,14 @@ impl Recorded {
 
 fn bench(c: &mut Criterion) {
     let p = Problem::new(&builtin("dual-arm").unwrap());
+    // Every registered method with its defaults (as `launch compare` runs them).
+    let methods: Vec<Method> = Method::all().collect();
     // Recorded when a benchmark of the method first runs (not for those a filter skips).
-    let recorded: Vec<OnceCell<Recorded>> = METHODS.iter().map(|_| OnceCell::new()).collect();
+    let recorded: Vec<OnceCell<Recorded>> = methods.iter().map(|_| OnceCell::new()).collect();
 
     let mut group = c.benchmark_group("dual-arm/coordinator_update");
     group.sample_size(30);
-    for (&method, cell) in METHODS.iter().zip(&recorded) {
+    for (&method, cell) in methods.iter().zip(&recorded) {
         // Iterations carry over from one measurement to the next, so that every
         // iteration of the run is measured equally often.
         let mut queue: VecDeque<f64> = VecDeque::new();
@@ -307,7 +296,7 @@ fn bench(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("dual-arm/coordinator_run");
     group.sample_size(10);
-    for (&method, cell) in METHODS.iter().zip(&recorded) {
+    for (&method, cell) in methods.iter().zip(&recorded) {
         group.bench_function(method.name(), |b| {
             let r = cell.get_or_init(|| Recorded::new(&p, method));
             b.iter_custom(|iters| Duration::from_secs_f64((0..iters).map(|_| r.replay(&p).1).sum()))

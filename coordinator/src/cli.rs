@@ -1,47 +1,24 @@
 //! The coordination settings as command-line arguments, shared by the `coordinator`
 //! and `launch` binaries so that the two cannot drift (clap derive; the doc comments are
-//! the help text).
+//! the help text). The methods, their help and the settings each one uses come from
+//! the registry of coordination methods: a new method needs no change here.
 
-use clap::{Args, ValueEnum};
+use clap::builder::{PossibleValue, PossibleValuesParser, TypedValueParser};
+use clap::Args;
 
-use crate::coordination::{Continuation, CoordinationOptions, Method};
-
-/// Coordination methods (SPEC §7).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum MethodArg {
-    /// Newton–Krylov on the object-aware map (GMRES on tangent rounds); where Newton's
-    /// last step cut the error by less than a fifth, an Anderson step competes (default).
-    NewtonKrylov,
-    /// Anderson acceleration of the damped map, object-aware local problems.
-    Anderson,
-    /// Damped fixed-point iteration, object-aware local problems.
-    Relaxation,
-    /// Newton–Krylov with price-only local problems (stationary points; may land on a
-    /// saddle of the centralised problem).
-    Newton,
-    /// The paper's coordination rule `w <- w - eta P^T e` with prices, price-only local
-    /// problems (exact line search; steepest descent: slow).
-    Gradient,
-    /// The paper's scheme: prices fixed at zero, the printed rule `w <- w - eta P^T e`
-    /// (with `--omega`: the fixed point `w <- w + omega e`, consistent, not optimal).
-    Paper,
-}
+use crate::coordination::{Continuation, CoordinationOptions, Method, MethodSettings, Setting};
 
 /// Coordination settings.
 #[derive(Debug, Clone, Args)]
 pub struct CoordinationArgs {
     /// Coordination method.
-    #[arg(long, value_enum, default_value_t = MethodArg::NewtonKrylov)]
-    pub method: MethodArg,
-    /// Anderson history depth.
-    #[arg(long, default_value_t = 10)]
-    pub depth: usize,
-    /// Largest Krylov subspace per Newton–Krylov iteration.
-    #[arg(long, default_value_t = 40)]
-    pub krylov: usize,
-    /// Damping omega of the fixed-point map (default 1/n); for `paper`, replaces the
-    /// printed `P^T e` rule by the fixed point `w <- w + omega e`.
-    #[arg(long)]
+    #[arg(long, default_value = Method::default().name(), value_parser = methods())]
+    pub method: Method,
+    #[arg(long, help = used_by(Setting::Depth, "Anderson history depth"))]
+    pub depth: Option<usize>,
+    #[arg(long, help = used_by(Setting::Krylov, "Largest Krylov subspace per Newton–Krylov iteration"))]
+    pub krylov: Option<usize>,
+    #[arg(long, help = used_by(Setting::Omega, "Damping omega of the fixed-point map (default 1/n); for `paper`, replaces the printed `P^T e` rule by the fixed point `w <- w + omega e`"))]
     pub omega: Option<f64>,
     /// Stopping tolerance on NSSE and step.
     #[arg(long, default_value_t = 1e-12)]
@@ -57,60 +34,146 @@ pub struct CoordinationArgs {
     #[arg(long, hide = true)]
     pub coupled_start: bool,
     /// Solve the plain problem from the first iteration, without the proximal
-    /// continuation. By default the object-aware methods first take up to eight outer
+    /// continuation. By default the methods that use one first take up to eight outer
     /// iterations on problems with every arm's objective extended by
     /// weight/2 |tau_i - c_i|^2 (centred at the iteration before's answer, the weight
     /// halved each time, ending early once every plain local problem is convex), so
     /// that the hierarchical solve follows one path of minimisers, the one a centralised
     /// solve follows, and reaches the same local minimum where the problem has several
     /// (ring-40 .. ring-64).
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["continuation_weight", "continuation_factor", "continuation_stages"])]
     pub no_continuation: bool,
-    /// First proximal weight of the continuation (cost per (N m)^2); it should exceed the
-    /// largest negative curvature of the problem along the path (ring-64: 0.15).
-    #[arg(long, default_value_t = Continuation::default().first_weight)]
-    pub continuation_weight: f64,
-    /// Ratio of each proximal weight of the continuation to the one before.
-    #[arg(long, default_value_t = Continuation::default().factor)]
-    pub continuation_factor: f64,
-    /// Largest number of proximal stages (outer iterations) of the continuation.
-    #[arg(long, default_value_t = Continuation::default().stages)]
-    pub continuation_stages: u32,
+    #[arg(long, help = used_by(Setting::Continuation, &format!("First proximal weight of the continuation (cost per (N m)^2; default {}); it should exceed the largest negative curvature of the problem along the path (ring-64: 0.15)", Continuation::default().first_weight)))]
+    pub continuation_weight: Option<f64>,
+    #[arg(long, help = used_by(Setting::Continuation, &format!("Ratio of each proximal weight of the continuation to the one before (default {})", Continuation::default().factor)))]
+    pub continuation_factor: Option<f64>,
+    #[arg(long, help = used_by(Setting::Continuation, &format!("Largest number of proximal stages (outer iterations) of the continuation (default {})", Continuation::default().stages)))]
+    pub continuation_stages: Option<u32>,
+}
+
+/// `--method`'s values: the registered methods, each with its help.
+fn methods() -> impl TypedValueParser<Value = Method> {
+    PossibleValuesParser::new(Method::all().map(|m| PossibleValue::new(m.name()).help(m.help())))
+        .try_map(|name| Method::named(&name))
+}
+
+/// `what`, and the methods that use `setting`.
+fn used_by(setting: Setting, what: &str) -> String {
+    let methods: Vec<&str> = Method::all()
+        .filter(|m| m.uses(setting))
+        .map(|m| m.name())
+        .collect();
+    format!("{what} [used by: {}]", methods.join(", "))
 }
 
 impl CoordinationArgs {
-    /// The options these arguments select (not yet validated).
+    /// The options these arguments select (not yet validated: settings given to a method
+    /// that does not use them are refused by [`CoordinationOptions::validate`]).
     pub fn options(&self) -> CoordinationOptions {
-        let method = match self.method {
-            MethodArg::NewtonKrylov => Method::NewtonKrylov {
-                krylov: self.krylov,
-            },
-            MethodArg::Anderson => Method::Anderson {
-                depth: self.depth,
-                omega: self.omega,
-            },
-            MethodArg::Relaxation => Method::Relaxation { omega: self.omega },
-            MethodArg::Newton => Method::Newton {
-                krylov: self.krylov,
-            },
-            MethodArg::Gradient => Method::Gradient,
-            MethodArg::Paper => Method::Paper { omega: self.omega },
-        };
+        let method = self.method.with_settings(MethodSettings {
+            depth: self.depth,
+            krylov: self.krylov,
+            omega: self.omega,
+        });
+        let given = [
+            self.continuation_weight.is_some(),
+            self.continuation_factor.is_some(),
+            self.continuation_stages.is_some(),
+        ];
+        let defaults = Continuation::default();
+        let continuation = (!self.no_continuation
+            && (method.uses(Setting::Continuation) || given.contains(&true)))
+        .then(|| Continuation {
+            first_weight: self.continuation_weight.unwrap_or(defaults.first_weight),
+            factor: self.continuation_factor.unwrap_or(defaults.factor),
+            stages: self.continuation_stages.unwrap_or(defaults.stages),
+        });
         CoordinationOptions {
             method,
             tolerance: self.tolerance,
             max_iterations: self.max_iterations,
             max_seconds: self.max_seconds,
             coupled_start: self.coupled_start,
-            continuation: method
-                .default_continuation()
-                .filter(|_| !self.no_continuation)
-                .map(|_| Continuation {
-                    first_weight: self.continuation_weight,
-                    factor: self.continuation_factor,
-                    stages: self.continuation_stages,
-                }),
+            continuation,
             ..CoordinationOptions::for_method(method)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+    use crate::Error;
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(flatten)]
+        coordination: CoordinationArgs,
+    }
+
+    fn options(args: &[&str]) -> CoordinationOptions {
+        let cli = Cli::try_parse_from(std::iter::once("test").chain(args.iter().copied()));
+        cli.unwrap().coordination.options()
+    }
+
+    fn refused(args: &[&str]) -> (String, String) {
+        match options(args).validate() {
+            Err(Error::Setting { field, reason }) => (field, reason),
+            other => panic!("{args:?}: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn the_defaults_are_the_default_options() {
+        assert_eq!(options(&[]), CoordinationOptions::default());
+        for method in Method::all() {
+            assert_eq!(
+                options(&["--method", method.name()]),
+                CoordinationOptions::for_method(method)
+            );
+        }
+        let paper = options(&["--method", "paper", "--omega", "1"]);
+        paper.validate().unwrap();
+        assert_eq!(paper.method.command_line(), "paper --omega 1");
+        let plain = options(&["--no-continuation"]);
+        assert_eq!(plain.continuation, None);
+        let c = options(&["--continuation-stages", "3"])
+            .continuation
+            .unwrap();
+        assert_eq!((c.stages, c.factor), (3, Continuation::default().factor));
+    }
+
+    #[test]
+    fn options_a_method_ignores_are_refused_with_the_method_named() {
+        let (field, reason) = refused(&["--omega", "0.5"]);
+        assert_eq!(field, "omega");
+        assert!(
+            reason.contains("the method newton-krylov does not use it"),
+            "{reason}"
+        );
+        let (field, reason) = refused(&["--method", "relaxation", "--depth", "4"]);
+        assert_eq!(field, "depth");
+        assert!(
+            reason.contains("the method relaxation does not use it"),
+            "{reason}"
+        );
+        let (field, reason) = refused(&["--method", "anderson", "--krylov", "20"]);
+        assert_eq!(field, "krylov");
+        assert!(
+            reason.contains("the method anderson does not use it"),
+            "{reason}"
+        );
+        let (field, reason) = refused(&["--method", "gradient", "--continuation-weight", "0.3"]);
+        assert_eq!(field, "continuation");
+        assert!(
+            reason.contains("the method gradient does not use it"),
+            "{reason}"
+        );
+        // Turning the continuation off while setting it is a contradiction clap refuses.
+        let both = ["test", "--no-continuation", "--continuation-factor", "0.3"];
+        let e = Cli::try_parse_from(both).unwrap_err().to_string();
+        assert!(e.contains("--continuation-factor"), "{e}");
     }
 }

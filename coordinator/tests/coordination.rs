@@ -23,6 +23,14 @@ fn setup(name: &str) -> (Problem, CentralizedSolution) {
     (p, c)
 }
 
+fn named(name: &str) -> Method {
+    Method::named(name).unwrap()
+}
+
+fn anderson() -> Method {
+    named("anderson")
+}
+
 fn max_diff(a: &[f64], b: &[f64]) -> f64 {
     a.iter()
         .zip(b)
@@ -166,24 +174,12 @@ fn default_agrees_with_centralized_on_ring_4() {
 
 #[test]
 fn anderson_agrees_with_centralized_on_dual_arm() {
-    agrees_with_centralized(
-        "dual-arm",
-        Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
-    );
+    agrees_with_centralized("dual-arm", anderson());
 }
 
 #[test]
 fn anderson_agrees_with_centralized_on_ring_4() {
-    agrees_with_centralized(
-        "ring-4",
-        Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
-    );
+    agrees_with_centralized("ring-4", anderson());
 }
 
 #[test]
@@ -212,10 +208,7 @@ fn optimum_is_a_fixed_point_for_every_local_kind() {
     let (p, central) = setup("ring-4");
     // Object-aware, through the coordination loop.
     let options = CoordinationOptions {
-        method: Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
+        method: anderson(),
         max_iterations: 1,
         // One round of the plain problem.
         continuation: None,
@@ -291,8 +284,8 @@ fn paper_scheme_is_consistent_but_not_optimal() {
     // The interaction-prediction iteration with prices at zero reaches the consistent
     // point; the printed P^T e rule heads there too, slowly (next test).
     let options = CoordinationOptions {
-        method: Method::Paper { omega: Some(1.0) },
-        ..CoordinationOptions::for_method(Method::Paper { omega: Some(1.0) })
+        method: named("paper").with_omega(1.0),
+        ..CoordinationOptions::for_method(named("paper").with_omega(1.0))
     };
     let mut t = InProcess::new(
         &p_paper,
@@ -321,7 +314,7 @@ fn paper_scheme_is_consistent_but_not_optimal() {
 fn diverging_baseline_is_reported_as_diverged_without_nan() {
     let p = Problem::new(&builtin("ring-4").unwrap());
     let options = CoordinationOptions {
-        method: Method::Relaxation { omega: Some(1.0) },
+        method: named("relaxation").with_omega(1.0),
         // The undamped baseline as such.
         continuation: None,
         ..CoordinationOptions::default()
@@ -362,8 +355,8 @@ fn diverging_baseline_is_reported_as_diverged_without_nan() {
 #[test]
 fn transposed_gradient_rules_descend_and_report_honestly() {
     for (name, method) in [
-        ("dual-arm", Method::Gradient),
-        ("dual-arm-paper", Method::Paper { omega: None }),
+        ("dual-arm", named("gradient")),
+        ("dual-arm-paper", named("paper")),
     ] {
         let p = Problem::new(&builtin(name).unwrap());
         let options = CoordinationOptions {
@@ -404,10 +397,7 @@ fn start_by_exchanges_matches_the_coupled_start() {
     for name in ["dual-arm", "ring-4"] {
         let p = Problem::new(&builtin(name).unwrap());
         let options = CoordinationOptions {
-            method: Method::Anderson {
-                depth: 10,
-                omega: None,
-            },
+            method: anderson(),
             max_iterations: 1,
             ..CoordinationOptions::default()
         };

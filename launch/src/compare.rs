@@ -52,32 +52,24 @@ pub struct Row {
 
 /// The methods compared, in table order, each with whether it runs without the
 /// continuation (`--no-continuation`; price-only methods never have one).
-pub fn methods() -> Vec<(Method, bool)> {
-    vec![
-        (
-            Method::Anderson {
-                depth: 10,
-                omega: None,
-            },
-            false,
-        ),
-        (Method::NewtonKrylov { krylov: 40 }, false),
-        (Method::NewtonKrylov { krylov: 40 }, true),
-        (Method::Relaxation { omega: None }, false),
-        (Method::Newton { krylov: 40 }, false),
-        (Method::Gradient, false),
-        (Method::Paper { omega: None }, false),
-        (Method::Paper { omega: Some(1.0) }, false),
-    ]
+pub fn methods() -> coordinator::Result<Vec<(Method, bool)>> {
+    let named = Method::named;
+    Ok(vec![
+        (named("anderson")?, false),
+        (named("newton-krylov")?, false),
+        (named("newton-krylov")?, true),
+        (named("relaxation")?, false),
+        (named("newton")?, false),
+        (named("gradient")?, false),
+        (named("paper")?, false),
+        (named("paper")?.with_omega(1.0), false),
+    ])
 }
 
 /// A method's row label: its name, with `--omega` where that changes the update and
 /// `--no-continuation` where that is asked.
 fn label(method: &Method, plain: bool) -> String {
-    let name = match method {
-        Method::Paper { omega: Some(w) } => format!("paper --omega {w}"),
-        m => m.name().into(),
-    };
+    let name = method.command_line();
     if plain {
         format!("{name} --no-continuation")
     } else {
@@ -104,7 +96,7 @@ pub fn run(args: CompareArgs, quiet: bool) -> Result<ExitCode> {
             max_torque_difference: 0.0,
             wall_seconds: central.seconds,
         });
-        for (method, plain) in methods() {
+        for (method, plain) in methods()? {
             let kind = method.local_kind();
             let mut transport = InProcess::new(&problem, kind, local_options(kind))?;
             let mut options = CoordinationOptions {

@@ -11,7 +11,7 @@ use subsystem_node::trajectory::coupled_trajectory;
 
 use super::layout::Layout;
 use super::linalg::sq;
-use super::methods::{self, CoordinationMethod, Iterate};
+use super::methods::{CoordinationMethod, Iterate};
 use super::options::CoordinationOptions;
 use super::record::{CoordinationResult, CoordinationStatus, IterationRecord};
 use super::rounds::Rounds;
@@ -72,7 +72,7 @@ pub(crate) fn run(
     let start_rounds = rounds.count();
     run.scale = start::scale(&run.layout, &w, &run.z0);
     run.w = w;
-    let mut update = methods::build(&method, run.layout.arms);
+    let mut update = (method.registration().start)(&method.settings, run.layout.arms);
     let end = run.iterate(&mut rounds, update.as_mut(), t0)?;
     run.ended(end, start_rounds)
         .report(problem, options, rounds, t0)

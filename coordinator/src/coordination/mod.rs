@@ -16,6 +16,7 @@
 mod driver;
 mod layout;
 mod linalg;
+mod method;
 mod methods;
 mod options;
 mod record;
@@ -28,7 +29,8 @@ use crate::centralized::initial_guess;
 use crate::error::Result;
 use crate::transport::Transport;
 
-pub use options::{Continuation, CoordinationOptions, Method};
+pub use method::{Method, MethodSettings, Setting};
+pub use options::{Continuation, CoordinationOptions};
 pub use record::{
     CoordinationResult, CoordinationStatus, IterationRecord, RoundStats, RoundTime, TimeSplit,
 };

@@ -2,91 +2,9 @@
 //! tolerances and the proximal continuation, checked before any work.
 
 use serde::{Deserialize, Serialize};
-use subsystem_node::local::LocalKind;
 
+use super::method::{Method, Setting};
 use crate::error::{Error, Result};
-
-/// A coordination method (SPEC §7).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Method {
-    /// Anderson acceleration of the damped fixed-point map.
-    Anderson {
-        /// History depth.
-        depth: usize,
-        /// Damping `omega` of `G(w) = w + omega e(w)`; `None` = `1/n`.
-        omega: Option<f64>,
-    },
-    /// Newton–Krylov on `e(w) = 0` with object-aware local problems: GMRES on
-    /// `(dF/dw - I) d = -e` with Jacobian-vector products that the arms compute
-    /// (implicit differentiation of their local solves), backtracking on `|e|`.
-    NewtonKrylov {
-        /// Largest Krylov subspace per outer iteration.
-        krylov: usize,
-    },
-    /// Newton–Krylov on `e(w) = 0` with price-only local problems (SPEC §7 `newton`):
-    /// GMRES with tangent rounds to every subsystem, the same trust radius and
-    /// backtracking, no Anderson fallback.
-    Newton {
-        /// Largest Krylov subspace per outer iteration.
-        krylov: usize,
-    },
-    /// The paper's coordination rule with prices (SPEC §7 `gradient`): steepest descent
-    /// on `|S e|^2 / 2`, `w <- w - eta P^T S^2 e`, with price-only local problems. `P^T`
-    /// times a vector takes one adjoint round (every subsystem transposes its own
-    /// response), `eta` is the exact minimiser along the direction of the linearised
-    /// error (one tangent round), backtracking on `|S e|`.
-    Gradient,
-    /// Damped fixed-point iteration `w <- w + omega e`.
-    Relaxation {
-        /// `omega`; `None` = `1/n`.
-        omega: Option<f64>,
-    },
-    /// The paper's scheme: prices held at zero, price-only local problems. With `omega`
-    /// `None`, the printed rule `w <- w - eta P^T e` (as [`Method::Gradient`] without
-    /// prices); with `Some(omega)`, the interaction-prediction iteration `w <- w + omega
-    /// e`, which reaches the consistent point (not the optimum).
-    Paper {
-        /// `None`: the printed `P^T e` rule; `Some(omega)`: the damped fixed point.
-        omega: Option<f64>,
-    },
-}
-
-impl Method {
-    /// The method's name on the command line and in results.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Self::Anderson { .. } => "anderson",
-            Self::NewtonKrylov { .. } => "newton-krylov",
-            Self::Newton { .. } => "newton",
-            Self::Gradient => "gradient",
-            Self::Relaxation { .. } => "relaxation",
-            Self::Paper { .. } => "paper",
-        }
-    }
-
-    /// Which local problem the arms solve under this method.
-    pub fn local_kind(&self) -> LocalKind {
-        match self {
-            Self::Anderson { .. } | Self::Relaxation { .. } | Self::NewtonKrylov { .. } => {
-                LocalKind::ObjectAware
-            }
-            Self::Paper { .. } | Self::Newton { .. } | Self::Gradient => LocalKind::PriceOnly,
-        }
-    }
-
-    /// Whether the method predicts prices.
-    pub fn has_prices(&self) -> bool {
-        !matches!(self, Self::Paper { .. })
-    }
-}
-
-impl Default for Method {
-    /// Newton–Krylov: it beats Anderson on every scenario measured (see ARCHITECTURE.md).
-    fn default() -> Self {
-        Self::NewtonKrylov { krylov: 40 }
-    }
-}
 
 /// Budgets and tolerances of a coordination run.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -161,15 +79,6 @@ impl Default for CoordinationOptions {
     }
 }
 
-impl Method {
-    /// The continuation a method runs with unless told otherwise: the default one for the
-    /// methods with object-aware local problems; none for the price-only ones (their
-    /// local problems are stationary points, and `paper` reproduces the printed scheme).
-    pub fn default_continuation(&self) -> Option<Continuation> {
-        (self.local_kind() == LocalKind::ObjectAware).then(Continuation::default)
-    }
-}
-
 impl CoordinationOptions {
     /// The default budgets and tolerances with `method` and its default continuation.
     pub fn for_method(method: Method) -> Self {
@@ -214,31 +123,211 @@ impl CoordinationOptions {
                 return bad("continuation_stages", "must be between 1 and 100");
             }
         }
-        match self.method {
-            Method::Anderson { depth, omega } => {
-                if depth == 0 || depth > 100 {
-                    return bad("depth", "must be between 1 and 100");
-                }
-                if let Some(w) = omega {
-                    if !(w.is_finite() && w > 0.0 && w <= 2.0) {
-                        return bad("omega", "must be in (0, 2]");
-                    }
-                }
+        self.check_method()
+    }
+
+    /// The method's settings: each one used by the method, and valid.
+    fn check_method(&self) -> Result<()> {
+        let method = &self.method;
+        let s = &method.settings;
+        for setting in Setting::ALL {
+            let given = match setting {
+                Setting::Depth => s.depth.is_some(),
+                Setting::Krylov => s.krylov.is_some(),
+                Setting::Omega => s.omega.is_some(),
+                Setting::Continuation => self.continuation.is_some(),
+            };
+            if given && !method.uses(setting) {
+                let used: Vec<_> = Setting::ALL
+                    .into_iter()
+                    .filter(|s| method.uses(*s))
+                    .map(Setting::name)
+                    .collect();
+                return Err(Error::Setting {
+                    field: setting.name().into(),
+                    reason: format!(
+                        "the method {} does not use it (it uses: {})",
+                        method.name(),
+                        if used.is_empty() {
+                            "none".into()
+                        } else {
+                            used.join(", ")
+                        }
+                    ),
+                });
             }
-            Method::NewtonKrylov { krylov } | Method::Newton { krylov } => {
-                if krylov == 0 || krylov > 500 {
-                    return bad("krylov", "must be between 1 and 500");
-                }
-            }
-            Method::Gradient => {}
-            Method::Relaxation { omega } | Method::Paper { omega } => {
-                if let Some(w) = omega {
-                    if !(w.is_finite() && w > 0.0 && w <= 2.0) {
-                        return bad("omega", "must be in (0, 2]");
+        }
+        let bad = |field: &str, reason: &str| {
+            Err(Error::Setting {
+                field: field.into(),
+                reason: reason.into(),
+            })
+        };
+        if s.depth.is_some_and(|depth| depth == 0 || depth > 100) {
+            return bad("depth", "must be between 1 and 100");
+        }
+        if s.krylov.is_some_and(|krylov| krylov == 0 || krylov > 500) {
+            return bad("krylov", "must be between 1 and 500");
+        }
+        if s.omega
+            .is_some_and(|w| !(w.is_finite() && w > 0.0 && w <= 2.0))
+        {
+            return bad("omega", "must be in (0, 2]");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::coordination::MethodSettings;
+
+    /// `options` with `setting` given (to a valid value).
+    fn with(mut options: CoordinationOptions, setting: Setting) -> CoordinationOptions {
+        let s = &mut options.method.settings;
+        match setting {
+            Setting::Depth => s.depth = Some(5),
+            Setting::Krylov => s.krylov = Some(5),
+            Setting::Omega => s.omega = Some(0.5),
+            Setting::Continuation => options.continuation = Some(Continuation::default()),
+        }
+        options
+    }
+
+    #[test]
+    fn a_setting_is_refused_with_the_method_named_where_the_method_does_not_use_it() {
+        let mut refused = 0;
+        for method in Method::all() {
+            let plain = CoordinationOptions {
+                continuation: None,
+                ..CoordinationOptions::for_method(method)
+            };
+            plain.validate().unwrap();
+            for setting in Setting::ALL {
+                let options = with(plain, setting);
+                match options.validate() {
+                    Ok(()) => assert!(method.uses(setting), "{method:?} took {setting:?}"),
+                    Err(Error::Setting { field, reason }) => {
+                        assert!(!method.uses(setting), "{method:?}: {field}: {reason}");
+                        assert_eq!(field, setting.name());
+                        assert!(
+                            reason.starts_with(&format!(
+                                "the method {} does not use it",
+                                method.name()
+                            )),
+                            "{reason}"
+                        );
+                        refused += 1;
                     }
+                    Err(e) => panic!("{method:?} with {setting:?}: {e}"),
                 }
             }
         }
-        Ok(())
+        // Of the 24 pairs, the 9 that the registrations name are taken.
+        assert_eq!(refused, 15);
+    }
+
+    #[test]
+    fn settings_are_checked_for_their_range() {
+        let anderson = Method::named("anderson").unwrap();
+        for (settings, field) in [
+            (
+                MethodSettings {
+                    depth: Some(0),
+                    ..Default::default()
+                },
+                "depth",
+            ),
+            (
+                MethodSettings {
+                    depth: Some(101),
+                    ..Default::default()
+                },
+                "depth",
+            ),
+            (
+                MethodSettings {
+                    omega: Some(0.0),
+                    ..Default::default()
+                },
+                "omega",
+            ),
+            (
+                MethodSettings {
+                    omega: Some(f64::NAN),
+                    ..Default::default()
+                },
+                "omega",
+            ),
+        ] {
+            let options = CoordinationOptions::for_method(anderson.with_settings(settings));
+            let e = options.validate().unwrap_err();
+            assert!(
+                matches!(&e, Error::Setting { field: f, .. } if f == field),
+                "{e}"
+            );
+        }
+        let newton = Method::named("newton").unwrap().with_krylov(0);
+        let e = CoordinationOptions::for_method(newton)
+            .validate()
+            .unwrap_err();
+        assert!(
+            matches!(&e, Error::Setting { field, .. } if field == "krylov"),
+            "{e}"
+        );
+    }
+
+    /// The JSON that `launch` passes to the coordinator as `--options-json`, as cd15b88
+    /// wrote it, still reads; today's reads back as it was written.
+    #[test]
+    fn options_json_reads_the_older_form_and_round_trips() {
+        let old = r#"{"method":{"newton-krylov":{"krylov":40}},"tolerance":1e-12,
+            "max_iterations":500,"max_seconds":600.0,"stall_iterations":60,
+            "coupled_start":false,"continuation":{"first_weight":0.5,"factor":0.5,"stages":8}}"#;
+        let options: CoordinationOptions = serde_json::from_str(old).unwrap();
+        assert_eq!(
+            options,
+            CoordinationOptions::for_method(Method::default().with_krylov(40))
+        );
+        for (json, method) in [
+            (r#""gradient""#, Method::named("gradient").unwrap()),
+            (
+                r#"{"anderson":{"depth":10,"omega":null}}"#,
+                Method::named("anderson").unwrap().with_depth(10),
+            ),
+            (
+                r#"{"paper":{"omega":1.0}}"#,
+                Method::named("paper").unwrap().with_omega(1.0),
+            ),
+            (
+                r#"{"relaxation":{"omega":null}}"#,
+                Method::named("relaxation").unwrap(),
+            ),
+        ] {
+            let read: Method = serde_json::from_str(json).unwrap();
+            assert_eq!(read, method, "{json}");
+        }
+        for method in Method::all() {
+            for method in [method, method.with_omega(0.5).with_depth(3)] {
+                let options = CoordinationOptions::for_method(method);
+                let json = serde_json::to_string(&options).unwrap();
+                let back: CoordinationOptions = serde_json::from_str(&json).unwrap();
+                assert_eq!(back, options, "{json}");
+            }
+        }
+        for (json, needle) in [
+            (r#""steepest""#, "no method `steepest`"),
+            (r#"{"paper":{"omgea":1.0}}"#, "did not match"),
+            (
+                r#"{"paper":{},"gradient":{}}"#,
+                "one method expected, got 2",
+            ),
+        ] {
+            let e = serde_json::from_str::<Method>(json)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(needle), "{json}: {e}");
+        }
     }
 }

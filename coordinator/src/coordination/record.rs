@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use subsystem_node::sweep::CostParts;
 use subsystem_node::trajectory::Trajectory;
 
-use super::options::Method;
+use super::method::Method;
 use crate::transport::RequestKind;
 
 /// How a coordination run ended.

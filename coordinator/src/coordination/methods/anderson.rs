@@ -2,10 +2,31 @@
 //! `G(w) = w + omega e(w)` (`omega = 1/n` by default), object-aware local problems; one
 //! solve round per iteration.
 
-use super::{CoordinationMethod, Iterate, Step};
+use subsystem_node::local::LocalKind;
+
+use super::{CoordinationMethod, Iterate, Registration, Step};
 use crate::coordination::linalg::Anderson;
+use crate::coordination::method::Setting;
 use crate::coordination::rounds::Rounds;
 use crate::error::Result;
+
+/// History depth unless told otherwise.
+const DEFAULT_DEPTH: usize = 10;
+
+pub(crate) static REGISTRATION: Registration = Registration {
+    name: "anderson",
+    help: "Anderson acceleration (depth 10 by default) of the damped map `w + omega e` \
+           (omega 1/n by default), object-aware local problems",
+    kind: LocalKind::ObjectAware,
+    prices: true,
+    uses: &[Setting::Depth, Setting::Omega, Setting::Continuation],
+    start: |settings, arms| {
+        Box::new(AndersonIteration::new(
+            settings.depth.unwrap_or(DEFAULT_DEPTH),
+            settings.omega.unwrap_or(1.0 / arms as f64),
+        ))
+    },
+};
 
 /// The history of the iterates of this continuation stage, and the damping.
 pub(crate) struct AndersonIteration {

@@ -4,13 +4,23 @@
 //! is the exact minimiser along the direction of the linearised error (one tangent
 //! round), backtracking on `|S e|`.
 
-use subsystem_node::local::{Response, Subsystem};
+use subsystem_node::local::{LocalKind, Response, Subsystem};
 use subsystem_node::solver::SolveStatus;
 
-use super::{trial_error, CoordinationMethod, Iterate, Step};
+use super::{trial_error, CoordinationMethod, Iterate, Registration, Step};
 use crate::coordination::linalg::scaled_norm;
 use crate::coordination::rounds::Rounds;
 use crate::error::Result;
+
+pub(crate) static REGISTRATION: Registration = Registration {
+    name: "gradient",
+    help: "The paper's coordination rule `w <- w - eta P^T e` with prices, price-only local \
+           problems (exact line search; steepest descent: slow)",
+    kind: LocalKind::PriceOnly,
+    prices: true,
+    uses: &[],
+    start: |_, _| Box::new(Gradient),
+};
 
 /// Steepest descent carries nothing from one iteration to the next.
 pub(crate) struct Gradient;

@@ -4,19 +4,53 @@
 //! rounds its update needs through [`Rounds`]; the driver owns the start, the budgets,
 //! the stopping tests and the continuation.
 
-mod anderson;
-mod gradient;
-mod newton;
-mod newton_krylov;
-mod paper;
-mod relaxation;
-
-use subsystem_node::local::Response;
+use subsystem_node::local::{LocalKind, Response};
 
 use super::linalg::scaled_norm;
-use super::options::Method;
+use super::method::{MethodSettings, Setting};
 use super::rounds::Rounds;
 use crate::error::Result;
+
+/// Declares each method's module and lists its [`Registration`] in [`REGISTRY`].
+macro_rules! registry {
+    ($($method:ident),* $(,)?) => {
+        $(mod $method;)*
+
+        /// Every coordination method, in the order `--help` lists them.
+        pub(crate) static REGISTRY: &[&Registration] = &[$(&$method::REGISTRATION),*];
+    };
+}
+
+// Adding a method: a file in this folder that defines `REGISTRATION` and implements
+// `CoordinationMethod`, and its name here.
+registry! {
+    newton_krylov,
+    anderson,
+    relaxation,
+    newton,
+    gradient,
+    paper,
+}
+
+/// The method a run uses unless told otherwise.
+pub(crate) static DEFAULT: &Registration = &newton_krylov::REGISTRATION;
+
+/// What a method is, for the options, the command line and the driver.
+#[derive(Debug)]
+pub(crate) struct Registration {
+    /// Its name on the command line and in results.
+    pub name: &'static str,
+    /// What it does, in one line (`--method`'s help).
+    pub help: &'static str,
+    /// The local problem its arms solve.
+    pub kind: LocalKind,
+    /// Whether its `w` holds prices.
+    pub prices: bool,
+    /// The settings it reads; any other one given is refused.
+    pub uses: &'static [Setting],
+    /// Its state at the start of a run with `settings`, for `arms` arms.
+    pub start: fn(&MethodSettings, usize) -> Box<dyn CoordinationMethod>,
+}
 
 /// What the driver knows when it asks for an update.
 pub(crate) struct Iterate<'a> {
@@ -82,26 +116,6 @@ pub(crate) trait CoordinationMethod {
     /// A continuation stage ended: the map changes, so what was measured on the old one
     /// is forgotten (the predictions carry over).
     fn new_stage(&mut self) {}
-}
-
-/// The method `method` selects, for `arms` arms.
-pub(crate) fn build(method: &Method, arms: usize) -> Box<dyn CoordinationMethod> {
-    match *method {
-        Method::NewtonKrylov { krylov } => Box::new(newton_krylov::NewtonKrylov::new(krylov)),
-        Method::Newton { krylov } => Box::new(newton::Newton::new(krylov)),
-        Method::Anderson { depth, omega } => Box::new(anderson::AndersonIteration::new(
-            depth,
-            omega.unwrap_or(1.0 / arms as f64),
-        )),
-        Method::Relaxation { omega } => Box::new(relaxation::Relaxation {
-            omega: omega.unwrap_or(1.0 / arms as f64),
-        }),
-        Method::Gradient => Box::new(gradient::Gradient),
-        Method::Paper { omega } => Box::new(match omega {
-            None => paper::Paper::Transposed,
-            Some(omega) => paper::Paper::FixedPoint { omega },
-        }),
-    }
 }
 
 /// A solve round at the trial predictions `w` and the scaled norm `|S e(w)|` of the error

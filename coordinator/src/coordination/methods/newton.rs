@@ -2,10 +2,26 @@
 //! with tangent rounds to every subsystem, a trust radius and backtracking on `|S e|`.
 //! The globalised step here is also `newton-krylov`'s.
 
-use super::{trial_error, CoordinationMethod, Iterate, Step};
+use subsystem_node::local::LocalKind;
+
+use super::{trial_error, CoordinationMethod, Iterate, Registration, Step};
 use crate::coordination::linalg::{gmres, scaled_norm, sq};
+use crate::coordination::method::Setting;
 use crate::coordination::rounds::Rounds;
 use crate::error::Result;
+
+pub(crate) static REGISTRATION: Registration = Registration {
+    name: "newton",
+    help: "Newton–Krylov with price-only local problems (stationary points; may land on \
+           a saddle of the centralised problem)",
+    kind: LocalKind::PriceOnly,
+    prices: true,
+    uses: &[Setting::Krylov],
+    start: |settings, _| Box::new(Newton::new(settings.krylov.unwrap_or(DEFAULT_KRYLOV))),
+};
+
+/// Largest Krylov subspace per outer iteration unless told otherwise.
+pub(crate) const DEFAULT_KRYLOV: usize = 40;
 
 /// Starting trust radius on the relative step `|d| / max(|w|, 1)`.
 const START_RADIUS: f64 = 0.1;

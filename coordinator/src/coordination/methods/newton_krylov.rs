@@ -5,11 +5,29 @@
 //! error by less than a fifth, the Anderson step competes with Newton's (one more solve
 //! round).
 
-use super::newton::Newton;
-use super::{trial_error, CoordinationMethod, Iterate, Step};
+use subsystem_node::local::LocalKind;
+
+use super::newton::{Newton, DEFAULT_KRYLOV};
+use super::{trial_error, CoordinationMethod, Iterate, Registration, Step};
 use crate::coordination::linalg::{scaled_norm, sq, Anderson};
+use crate::coordination::method::Setting;
 use crate::coordination::rounds::Rounds;
 use crate::error::Result;
+
+pub(crate) static REGISTRATION: Registration = Registration {
+    name: "newton-krylov",
+    help: "Newton–Krylov on the object-aware map (GMRES on tangent rounds, 40 Krylov \
+           vectors by default); where Newton's last step cut the error by less than a \
+           fifth, an Anderson step competes",
+    kind: LocalKind::ObjectAware,
+    prices: true,
+    uses: &[Setting::Krylov, Setting::Continuation],
+    start: |settings, _| {
+        Box::new(NewtonKrylov::new(
+            settings.krylov.unwrap_or(DEFAULT_KRYLOV),
+        ))
+    },
+};
 
 /// In an iteration whose error is more than this fraction of the previous one,
 /// Newton–Krylov's Anderson step competes with its Newton step (measured with an

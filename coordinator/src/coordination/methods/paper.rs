@@ -3,9 +3,27 @@
 //! `omega`, the interaction-prediction iteration `w <- w + omega e`, which reaches the
 //! consistent point (not the optimum).
 
-use super::{gradient, relaxation, CoordinationMethod, Iterate, Step};
+use subsystem_node::local::LocalKind;
+
+use super::{gradient, relaxation, CoordinationMethod, Iterate, Registration, Step};
+use crate::coordination::method::Setting;
 use crate::coordination::rounds::Rounds;
 use crate::error::Result;
+
+pub(crate) static REGISTRATION: Registration = Registration {
+    name: "paper",
+    help: "The paper's scheme: prices fixed at zero, the printed rule `w <- w - eta P^T e` \
+           (with `--omega`: the fixed point `w <- w + omega e`, consistent, not optimal)",
+    kind: LocalKind::PriceOnly,
+    prices: false,
+    uses: &[Setting::Omega],
+    start: |settings, _| {
+        Box::new(match settings.omega {
+            None => Paper::Transposed,
+            Some(omega) => Paper::FixedPoint { omega },
+        })
+    },
+};
 
 /// Which of the two rules.
 pub(crate) enum Paper {

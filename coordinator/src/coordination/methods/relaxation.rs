@@ -1,9 +1,26 @@
 //! `relaxation`: the damped fixed-point iteration `w <- w + omega e` with object-aware
 //! local problems (`omega = 1/n` by default).
 
-use super::{CoordinationMethod, Iterate, Step};
+use subsystem_node::local::LocalKind;
+
+use super::{CoordinationMethod, Iterate, Registration, Step};
+use crate::coordination::method::Setting;
 use crate::coordination::rounds::Rounds;
 use crate::error::Result;
+
+pub(crate) static REGISTRATION: Registration = Registration {
+    name: "relaxation",
+    help: "Damped fixed-point iteration `w <- w + omega e` (omega 1/n by default), \
+           object-aware local problems",
+    kind: LocalKind::ObjectAware,
+    prices: true,
+    uses: &[Setting::Omega, Setting::Continuation],
+    start: |settings, arms| {
+        Box::new(Relaxation {
+            omega: settings.omega.unwrap_or(1.0 / arms as f64),
+        })
+    },
+};
 
 /// The damping `omega`.
 pub(crate) struct Relaxation {
