@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 use coordinator::centralized::initial_guess;
 use coordinator::coordination::{coordinate, CoordinationOptions, CoordinationResult, Method};
 use coordinator::transport::{InProcess, Request, RequestKind, Transport};
-use coordinator::{Error, Result};
+use coordinator::{Error, Party, Result};
 use criterion::{criterion_group, criterion_main, Criterion};
 use subsystem_node::local::{default_options as local_options, Response, Subsystem};
 use subsystem_node::model::Problem;
@@ -117,8 +117,9 @@ impl<'a> Replay<'a> {
 }
 
 fn replay_error(round: u64, reason: String) -> Error {
+    // The coordinator asked other rounds than it did when they were recorded.
     Error::Transport {
-        subsystem: "replay".into(),
+        party: Party::Coordinator,
         reason: format!("round {round}: {reason}"),
     }
 }

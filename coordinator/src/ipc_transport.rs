@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use coordinator::transport::{Request, RequestKind, Transport};
-use coordinator::{Error, Result};
+use coordinator::{Error, Party, Result};
 use protocol::ipc::{CoordinatorLink, NodeSpec, OnDeath, ReceivedResponse, RoundOutcome};
 use protocol::{ProtocolError, Register, Shape, SolveStatus as WireStatus, SubsystemId};
 use subsystem_node::local::{Response, Subsystem};
@@ -54,9 +54,40 @@ pub fn node_specs(problem: &Problem) -> Vec<NodeSpec> {
     specs
 }
 
-fn transport_error(subsystem: impl ToString, reason: impl Into<String>) -> Error {
+/// The core subsystem of a wire id (`arm-1` is `Arm(0)`).
+fn core_id(id: SubsystemId) -> Subsystem {
+    match id {
+        SubsystemId::Arm(i) => Subsystem::Arm(i.get() as usize - 1),
+        SubsystemId::Object => Subsystem::Object,
+    }
+}
+
+/// Whom a transport error is about: a subsystem by its wire id, or a party.
+trait Named {
+    fn party(self) -> Party;
+}
+
+impl Named for SubsystemId {
+    fn party(self) -> Party {
+        Party::Subsystem(core_id(self))
+    }
+}
+
+impl Named for &SubsystemId {
+    fn party(self) -> Party {
+        (*self).party()
+    }
+}
+
+impl Named for Party {
+    fn party(self) -> Party {
+        self
+    }
+}
+
+fn transport_error(about: impl Named, reason: impl Into<String>) -> Error {
     Error::Transport {
-        subsystem: subsystem.to_string(),
+        party: about.party(),
         reason: reason.into(),
     }
 }
@@ -77,22 +108,19 @@ fn send(
     }
 }
 
-fn names(ids: &[SubsystemId]) -> String {
-    ids.iter()
-        .map(ToString::to_string)
-        .collect::<Vec<_>>()
-        .join(", ")
+fn names(ids: &[SubsystemId]) -> Party {
+    Party::of(&ids.iter().map(|id| core_id(*id)).collect::<Vec<_>>())
 }
 
-/// The subsystem a protocol error is about, when it says.
-fn culprit(e: &ProtocolError) -> String {
+/// The subsystem a protocol error is about, when it says; else the round as a whole.
+fn culprit(e: &ProtocolError) -> Party {
     match e {
         ProtocolError::ShapeMismatch { subsystem, .. }
         | ProtocolError::InvalidFrom { subsystem, .. }
         | ProtocolError::NodeDied(subsystem)
-        | ProtocolError::UnknownSubsystem(subsystem) => subsystem.to_string(),
-        ProtocolError::SubsystemMismatch { expected, .. } => expected.to_string(),
-        _ => "all".into(),
+        | ProtocolError::UnknownSubsystem(subsystem) => subsystem.party(),
+        ProtocolError::SubsystemMismatch { expected, .. } => expected.party(),
+        _ => Party::Every,
     }
 }
 
@@ -410,7 +438,7 @@ impl Transport for Iceoryx2Transport {
                 }
                 RoundOutcome::Interrupted => {
                     return Err(transport_error(
-                        "all",
+                        Party::Coordinator,
                         format!("interrupted by a signal during round {round}"),
                     ))
                 }

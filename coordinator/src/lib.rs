@@ -9,4 +9,4 @@ pub mod error;
 pub mod report;
 pub mod transport;
 
-pub use error::{Error, Result};
+pub use error::{Error, Party, Result};

@@ -94,10 +94,9 @@ impl InProcess {
         )?);
         for local in &mut locals {
             let subsystem = local.subsystem;
-            local.warm_up().map_err(|source| Error::Local {
-                subsystem: subsystem.to_string(),
-                source,
-            })?;
+            local
+                .warm_up()
+                .map_err(|source| Error::Local { subsystem, source })?;
         }
         let threads = std::thread::available_parallelism()
             .map(|n| n.get())
@@ -136,7 +135,7 @@ impl Transport for InProcess {
         let mut jobs: Vec<(usize, &Request<'_>)> = Vec::with_capacity(requests.len());
         for (k, r) in requests.iter().enumerate() {
             let i = self.index(r.subsystem).ok_or_else(|| Error::Transport {
-                subsystem: r.subsystem.to_string(),
+                party: r.subsystem.into(),
                 reason: "no such subsystem in this run".into(),
             })?;
             jobs.push((k, r));
@@ -155,7 +154,7 @@ impl Transport for InProcess {
         for (n, (k, r)) in jobs.into_iter().enumerate() {
             let Some(local) = slots[order[k]].take() else {
                 return Err(Error::Transport {
-                    subsystem: r.subsystem.to_string(),
+                    party: r.subsystem.into(),
                     reason: "asked twice in one round".into(),
                 });
             };
@@ -192,7 +191,7 @@ impl Transport for InProcess {
             .map(|(r, q)| {
                 r.unwrap_or_else(|| {
                     Err(Error::Transport {
-                        subsystem: q.subsystem.to_string(),
+                        party: q.subsystem.into(),
                         reason: "worker thread failed".into(),
                     })
                 })
@@ -204,9 +203,9 @@ impl Transport for InProcess {
 /// Serves one request with a subsystem's local problem: the round logic every transport
 /// shares.
 pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
-    let err = |e| Error::Local {
-        subsystem: r.subsystem.to_string(),
-        source: e,
+    let err = |source| Error::Local {
+        subsystem: r.subsystem,
+        source,
     };
     match r.kind {
         RequestKind::Solve | RequestKind::Simulate => local.enter_stage(r.stage).map_err(err)?,

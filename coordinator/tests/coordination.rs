@@ -8,8 +8,10 @@ use coordinator::coordination::{
     coordinate, coordinate_from, CoordinationOptions, CoordinationStatus, Method,
 };
 use coordinator::report::RunResult;
-use coordinator::transport::InProcess;
-use subsystem_node::local::{default_options as local_options, LocalKind, LocalProblem, Subsystem};
+use coordinator::transport::{InProcess, Request, Transport};
+use subsystem_node::local::{
+    default_options as local_options, LocalKind, LocalProblem, Response, Subsystem,
+};
 use subsystem_node::model::Problem;
 use subsystem_node::ocp::Ocp;
 use subsystem_node::scenario::builtin;
@@ -436,4 +438,48 @@ fn start_by_exchanges_matches_the_coupled_start() {
             "{name}: first-iteration torques differ by {dtau:e}"
         );
     }
+}
+
+/// In-process subsystems whose simulation answers drift with the round, so that the
+/// start exchanges never settle.
+struct Restless(InProcess);
+
+impl Transport for Restless {
+    fn exchange(
+        &mut self,
+        round: u64,
+        requests: &[Request<'_>],
+    ) -> coordinator::Result<Vec<Response>> {
+        let mut responses = self.0.exchange(round, requests)?;
+        for r in &mut responses {
+            r.positions
+                .iter_mut()
+                .for_each(|p| *p += 1e-3 * round as f64);
+        }
+        Ok(responses)
+    }
+}
+
+/// Start exchanges that do not settle end the run with a status of their own (no
+/// iteration, the initial guess's torques), not with an error.
+#[test]
+fn start_exchanges_that_do_not_settle_are_an_outcome() {
+    let p = Problem::new(&builtin("dual-arm").unwrap());
+    let options = CoordinationOptions::default();
+    let kind = options.method.local_kind();
+    let mut t = Restless(InProcess::new(&p, kind, local_options(kind)).unwrap());
+    let r = coordinate(&p, &mut t, &options).unwrap();
+    assert_eq!(r.status, CoordinationStatus::StartUnsettled, "{}", r.reason);
+    assert!(
+        r.reason.contains("did not settle in 400 rounds"),
+        "{}",
+        r.reason
+    );
+    assert_eq!((r.iterations, r.rounds, r.start_rounds), (0, 400, 400));
+    assert_eq!(r.round_times.len(), 400);
+    assert_eq!(r.torques, coordinator::centralized::initial_guess(&p));
+    let json = RunResult::from_coordination(&p, &r).to_json();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["status"], "start_unsettled");
+    assert_eq!(v["converged"], false);
 }

@@ -82,10 +82,25 @@ impl Layout {
         v
     }
 
+    /// The error `e = F(w) - w` that a solve round's `responses` at `w` show, and its
+    /// `NSSE_z` and `NSSE_beta` (positions relative to their distance from rest `z0`).
+    pub(crate) fn error(
+        &self,
+        responses: &[Response],
+        w: &[f64],
+        z0: &[f64],
+    ) -> (Vec<f64>, f64, Option<f64>) {
+        let mut f = vec![0.0; self.len()];
+        self.response_vector(responses, &mut f);
+        let e: Vec<f64> = f.iter().zip(w).map(|(a, b)| a - b).collect();
+        let (nsse_z, nsse_beta) = self.nsse(&e, &f, z0);
+        (e, nsse_z, nsse_beta)
+    }
+
     /// `NSSE_z` and `NSSE_beta` (SPEC §7; the latter `None` without prices) of the error
     /// `e` at the responses `f = F(w)`, positions relative to their distance from rest
     /// `z0`.
-    pub(crate) fn nsse(&self, e: &[f64], f: &[f64], z0: &[f64]) -> (f64, Option<f64>) {
+    fn nsse(&self, e: &[f64], f: &[f64], z0: &[f64]) -> (f64, Option<f64>) {
         let (mut ez, mut dz, mut nz) = (0.0, 0.0, 0usize);
         for r in &self.position_ranges() {
             ez += sq(&e[r.clone()]);

@@ -2,6 +2,7 @@
 //! tolerances and the proximal continuation, checked before any work.
 
 use serde::{Deserialize, Serialize};
+use subsystem_node::local::Stage;
 
 use super::method::{Method, Setting};
 use crate::error::{Error, Result};
@@ -41,7 +42,10 @@ pub struct CoordinationOptions {
 /// stage whose local solves did not all converge is repeated. The stages end early,
 /// after a stage at whose answer every arm's local Hessian without the term has its
 /// smallest eigenvalue above the stage's weight: every plain local problem is then
-/// convex there by more than the term made it.
+/// convex there by more than the term made it, so the term has nothing left to guard
+/// (measured: requiring only convexity, > 0, sent ring-40 to another minimum; half the
+/// weight made it crawl, 79 iterations). Between stages only the predictions carry over
+/// (and what a method keeps, such as a trust radius): the map changes.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Continuation {
     /// Weight of the first stage (cost per (N m)^2).
@@ -69,6 +73,22 @@ impl Continuation {
     /// The weight of proximal stage `k` (from 0).
     pub fn weight(&self, k: u32) -> f64 {
         self.first_weight * self.factor.powi(k as i32)
+    }
+
+    /// The stage after `stage` (stage `k + 1` has the weight `weight(k)`): the next of the
+    /// schedule, or the plain problem (weight 0) once the stages are spent or the arms
+    /// are `convex` at the answer of this one (every plain local problem convex by more
+    /// than its weight).
+    pub fn next(&self, stage: Stage, convex: bool) -> Stage {
+        let next = stage.index;
+        Stage {
+            index: next + 1,
+            weight: if next < self.stages && !convex {
+                self.weight(next)
+            } else {
+                0.0
+            },
+        }
     }
 }
 

@@ -1,11 +1,15 @@
 //! What a coordination run reports: how it ended, its history per outer iteration, and
 //! where its wall time went, round trip by round trip.
 
+use std::time::Instant;
+
 use serde::{Deserialize, Serialize};
+use subsystem_node::model::Problem;
 use subsystem_node::sweep::CostParts;
-use subsystem_node::trajectory::Trajectory;
+use subsystem_node::trajectory::{coupled_trajectory, Trajectory};
 
 use super::method::Method;
+use crate::error::Result;
 use crate::transport::RequestKind;
 
 /// How a coordination run ended.
@@ -22,6 +26,9 @@ pub enum CoordinationStatus {
     Diverged,
     /// The error stopped decreasing.
     Stalled,
+    /// The start exchanges did not settle within their round budget: there is no
+    /// consistent start, and no iteration ran (the torques are the initial guess).
+    StartUnsettled,
 }
 
 /// Figures of one outer iteration (SPEC §7).
@@ -155,10 +162,60 @@ impl IterationRecord {
     }
 }
 
+/// What a run did, from which its result is made.
+pub(crate) struct Ran {
+    pub method: Method,
+    pub status: CoordinationStatus,
+    pub reason: String,
+    /// The torques of the last solve round.
+    pub torques: Vec<f64>,
+    pub history: Vec<IterationRecord>,
+    /// Per iteration, the round trips before its update (the start's included).
+    pub rounds_at: Vec<usize>,
+    pub start_rounds: usize,
+    /// Round trips answered.
+    pub rounds: usize,
+}
+
 impl CoordinationResult {
+    /// The result of the run `ran` started at `t0`, with the coupled model's cost and
+    /// trajectories at its torques, every round trip's time `times`, and where the error
+    /// first met `tolerance`.
+    pub(crate) fn of(
+        problem: &Problem,
+        tolerance: f64,
+        ran: Ran,
+        times: Vec<RoundTime>,
+        t0: Instant,
+    ) -> Result<Self> {
+        let (cost, trajectory) = coupled_trajectory(problem, &ran.torques)?;
+        let error_met = ran.history.iter().position(|r| {
+            r.proximal_weight == 0.0
+                && r.nsse_z <= tolerance
+                && r.nsse_beta.unwrap_or(0.0) <= tolerance
+        });
+        let result = CoordinationResult {
+            method: ran.method,
+            status: ran.status,
+            reason: ran.reason,
+            iterations: ran.history.len(),
+            rounds: ran.rounds,
+            start_rounds: ran.start_rounds,
+            torques: ran.torques,
+            cost,
+            trajectory,
+            seconds: t0.elapsed().as_secs_f64(),
+            error_met_seconds: error_met.map(|k| ran.history[k].elapsed_seconds),
+            error_met_rounds: error_met.and_then(|k| ran.rounds_at.get(k).copied()),
+            history: ran.history,
+            round_times: Vec::new(),
+        };
+        Ok(result.with_round_times(times))
+    }
+
     /// The result with every round trip's time, and each iteration's share of them: its
     /// `inner_rounds`, which follow the start's rounds and the iterations' before it.
-    pub(crate) fn with_round_times(mut self, times: Vec<RoundTime>) -> Self {
+    fn with_round_times(mut self, times: Vec<RoundTime>) -> Self {
         let mut next = self.start_rounds;
         for record in &mut self.history {
             let end = (next + record.inner_rounds).min(times.len());

@@ -10,7 +10,7 @@ use subsystem_node::solver::SolveStatus;
 
 use super::layout::{transposed, Layout, RequestBuilder};
 use super::record::RoundTime;
-use crate::error::{Error, Result};
+use crate::error::{Error, Party, Result};
 use crate::transport::{Request, RequestKind, Transport};
 
 /// The transport of a run with its round counter and the time of every round trip.
@@ -180,7 +180,7 @@ fn check_responses(
 ) -> Result<()> {
     if responses.len() != requests.len() {
         return Err(Error::Transport {
-            subsystem: "all".into(),
+            party: Party::Every,
             reason: format!(
                 "expected {} responses, got {}",
                 requests.len(),
@@ -189,10 +189,10 @@ fn check_responses(
         });
     }
     for (r, q) in responses.iter().zip(requests) {
-        let who = q.subsystem.to_string();
+        let who = q.subsystem;
         if r.positions.len() != seq || r.price.len() != seq {
             return Err(Error::Transport {
-                subsystem: who,
+                party: who.into(),
                 reason: "response with wrong sequence lengths".into(),
             });
         }

@@ -9,11 +9,38 @@ use subsystem_node::sweep::Cluster;
 
 use super::layout::Layout;
 use super::linalg::sq;
+use super::record::CoordinationStatus;
 use super::rounds::Rounds;
 use crate::error::Result;
 
 /// Start exchanges give up after this many rounds.
 pub(crate) const MAX_START_ROUNDS: usize = 400;
+
+/// The start's predictions, from a coupled sweep at `torques` or, without, from the
+/// subsystems' exchanges at the initial guess; or how the run ended before its first
+/// iteration: the exchanges did not settle, or (a non-finite answer) diverged.
+pub(crate) fn predictions(
+    problem: &Problem,
+    rounds: &mut Rounds<'_>,
+    z0: &[f64],
+    torques: Option<&[f64]>,
+) -> Result<std::result::Result<Vec<f64>, (CoordinationStatus, String)>> {
+    let layout = rounds.layout().clone();
+    Ok(match torques {
+        Some(torques) => Ok(coupled(problem, &layout, torques)?),
+        None => match by_exchanges(rounds, z0) {
+            Ok(Some(w)) => Ok(w),
+            Ok(None) => Err((
+                CoordinationStatus::StartUnsettled,
+                format!("the start exchanges did not settle in {MAX_START_ROUNDS} rounds"),
+            )),
+            Err(e) => Err((
+                CoordinationStatus::Diverged,
+                format!("during the start exchanges: {}", e.into_divergence()?),
+            )),
+        },
+    })
+}
 
 /// Every subsystem at rest at its initial position, prices zero.
 pub(crate) fn at_rest(problem: &Problem, layout: &Layout) -> Vec<f64> {
@@ -40,7 +67,7 @@ pub(crate) fn at_rest(problem: &Problem, layout: &Layout) -> Vec<f64> {
 /// sample by sample; starting from every subsystem at rest at its initial position
 /// (`z0`) with zero prices, it ends at the coupled model's interactions and prices at
 /// the guess. `None` when they did not settle in [`MAX_START_ROUNDS`].
-pub(crate) fn by_exchanges(rounds: &mut Rounds<'_>, z0: &[f64]) -> Result<Option<Vec<f64>>> {
+fn by_exchanges(rounds: &mut Rounds<'_>, z0: &[f64]) -> Result<Option<Vec<f64>>> {
     let layout = rounds.layout().clone();
     let ranges: Vec<_> = layout
         .position_ranges()

@@ -132,3 +132,21 @@ pub(crate) fn trial_error(
     let e: Vec<f64> = f.iter().zip(w).map(|(a, b)| a - b).collect();
     Ok((responses, scaled_norm(&e, scale)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn registered_names_are_distinct_command_line_words_and_the_default_is_registered() {
+        let names: Vec<&str> = REGISTRY.iter().map(|r| r.name).collect();
+        for (i, name) in names.iter().enumerate() {
+            assert!(!names[..i].contains(name), "{name} registered twice");
+            assert!(
+                !name.is_empty() && name.chars().all(|c| c.is_ascii_lowercase() || c == '-'),
+                "{name}"
+            );
+        }
+        assert!(REGISTRY.iter().any(|r| std::ptr::eq(*r, DEFAULT)));
+    }
+}
