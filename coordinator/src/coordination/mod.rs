@@ -3,12 +3,11 @@
 //! `e(w) = F(w) - w` to zero. At `e = 0` the hierarchical solution is the centralised
 //! optimum (SPEC §6).
 //!
-//! | method | local problems | `w` | update |
-//! |---|---|---|---|
-//! | `newton-krylov` (default) | object-aware | `(z^_oi, beta^_i)` per arm | GMRES on `(dF/dw - I) d = -e` with tangent rounds, trust radius, backtracking on `|e|`; where Newton's last step cut the error by less than a fifth, the Anderson step competes with Newton's (one more solve round) |
-//! | `anderson` | object-aware | same | Anderson(depth) on `G(w) = w + omega e(w)`, `omega = 1/n` |
-//! | `relaxation` | object-aware | same | `w <- w + omega e` |
-//! | `paper` | price-only, prices 0 | `(r^, z^_oi)` | `w <- w + omega e` (the interaction-prediction iteration with prices fixed at zero) |
+//! Each method is a file in `methods/` behind one trait, listed in its registry (the
+//! file's doc says what it does); `Rounds` makes every round trip, numbered, timed and
+//! checked; the driver runs the start, the outer iterations, the stopping tests and the
+//! continuation. Object-aware methods predict `(z^_oi, beta^_i)` per arm, price-only
+//! ones also the object's `(r^, sigma^)`, and `paper` no prices (`layout`).
 //!
 //! Sequence layout: see `subsystem_node::local`. The loop is written once against
 //! [`Transport`]: the same code runs in-process and across processes.

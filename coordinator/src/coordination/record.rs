@@ -147,9 +147,11 @@ impl TimeSplit {
 }
 
 impl IterationRecord {
-    /// The record as one log line.
+    /// The record as one log line (`launch`'s progress reads it: its target and message
+    /// are fixed).
     pub(crate) fn trace(&self) {
         tracing::info!(
+            target: "coordinator::coordination",
             iteration = self.iteration,
             nsse_z = self.nsse_z,
             nsse_beta = self.nsse_beta.unwrap_or(f64::NAN),
