@@ -193,7 +193,9 @@ impl<T: StepTransport> Controller for Hierarchical<T> {
                 CoordinationStatus::MaxIterations => SolveStatus::MaxIterations,
                 CoordinationStatus::MaxTime => SolveStatus::MaxTime,
                 CoordinationStatus::Diverged => SolveStatus::Diverged,
-                CoordinationStatus::Stalled => SolveStatus::Stalled,
+                CoordinationStatus::Stalled | CoordinationStatus::StartUnsettled => {
+                    SolveStatus::Stalled
+                }
             },
             iterations: r.iterations,
             rounds: r.rounds,

@@ -26,4 +26,4 @@ pub mod machine;
 #[cfg(feature = "process")]
 pub mod process;
 
-pub use error::{Error, Result};
+pub use error::{Error, Party, Result};

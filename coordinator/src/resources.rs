@@ -17,7 +17,7 @@ use subsystem_node::local::{LocalKind, Subsystem};
 use subsystem_node::memory::{self, Estimate, Sizes};
 use subsystem_node::scenario::Scenario;
 
-use crate::coordination::{CoordinationOptions, Method};
+use crate::coordination::CoordinationOptions;
 use crate::error::MemoryShortfall;
 use crate::{Error, Result};
 
@@ -108,11 +108,11 @@ fn channels(sizes: &Sizes, subsystem: Subsystem) -> f64 {
 
 /// The coordination loop's vectors: the Krylov basis, the Anderson history and the rest.
 fn coordination(sizes: &Sizes, options: &CoordinationOptions) -> Estimate {
-    let (krylov, depth) = match options.method {
-        Method::NewtonKrylov { krylov } | Method::Newton { krylov } => (krylov + 1, 10),
-        Method::Anderson { depth, .. } => (0, depth),
-        _ => (0, 0),
-    };
+    // A Krylov method keeps its basis and the history of the Anderson step that competes
+    // with Newton's; Anderson its history.
+    let method = options.method;
+    let krylov = method.krylov().map_or(0, |k| k + 1);
+    let depth = method.depth().unwrap_or(if krylov > 0 { 10 } else { 0 });
     let len = prediction_len(sizes, options.method.local_kind());
     let mut e = Estimate::default();
     let grid = "horizon.intervals * horizon.substeps * the number of arms";

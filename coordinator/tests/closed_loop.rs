@@ -224,7 +224,7 @@ impl Controller for Scripted {
     fn solve_step(&mut self, input: &StepInput<'_>) -> coordinator::Result<StepPlan> {
         if input.step == self.fail_at {
             return Err(Error::Transport {
-                subsystem: "arm-2".into(),
+                party: subsystem_node::local::Subsystem::Arm(1).into(),
                 reason: "gone".into(),
             });
         }

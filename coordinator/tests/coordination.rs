@@ -8,8 +8,10 @@ use coordinator::coordination::{
     coordinate, coordinate_from, CoordinationOptions, CoordinationStatus, Method,
 };
 use coordinator::report::RunResult;
-use coordinator::transport::InProcess;
-use subsystem_node::local::{default_options as local_options, LocalKind, LocalProblem, Subsystem};
+use coordinator::transport::{InProcess, Request, Transport};
+use subsystem_node::local::{
+    default_options as local_options, LocalKind, LocalProblem, Response, Subsystem,
+};
 use subsystem_node::model::Problem;
 use subsystem_node::ocp::Ocp;
 use subsystem_node::scenario::builtin;
@@ -21,6 +23,14 @@ fn setup(name: &str) -> (Problem, CentralizedSolution) {
     let c = solve_centralized(&p, None, &default_options()).unwrap();
     assert_eq!(c.report.status, SolveStatus::Converged);
     (p, c)
+}
+
+fn named(name: &str) -> Method {
+    Method::named(name).unwrap()
+}
+
+fn anderson() -> Method {
+    named("anderson")
 }
 
 fn max_diff(a: &[f64], b: &[f64]) -> f64 {
@@ -166,24 +176,12 @@ fn default_agrees_with_centralized_on_ring_4() {
 
 #[test]
 fn anderson_agrees_with_centralized_on_dual_arm() {
-    agrees_with_centralized(
-        "dual-arm",
-        Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
-    );
+    agrees_with_centralized("dual-arm", anderson());
 }
 
 #[test]
 fn anderson_agrees_with_centralized_on_ring_4() {
-    agrees_with_centralized(
-        "ring-4",
-        Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
-    );
+    agrees_with_centralized("ring-4", anderson());
 }
 
 #[test]
@@ -212,10 +210,7 @@ fn optimum_is_a_fixed_point_for_every_local_kind() {
     let (p, central) = setup("ring-4");
     // Object-aware, through the coordination loop.
     let options = CoordinationOptions {
-        method: Method::Anderson {
-            depth: 10,
-            omega: None,
-        },
+        method: anderson(),
         max_iterations: 1,
         // One round of the plain problem.
         continuation: None,
@@ -291,8 +286,8 @@ fn paper_scheme_is_consistent_but_not_optimal() {
     // The interaction-prediction iteration with prices at zero reaches the consistent
     // point; the printed P^T e rule heads there too, slowly (next test).
     let options = CoordinationOptions {
-        method: Method::Paper { omega: Some(1.0) },
-        ..CoordinationOptions::for_method(Method::Paper { omega: Some(1.0) })
+        method: named("paper").with_omega(1.0),
+        ..CoordinationOptions::for_method(named("paper").with_omega(1.0))
     };
     let mut t = InProcess::new(
         &p_paper,
@@ -321,7 +316,7 @@ fn paper_scheme_is_consistent_but_not_optimal() {
 fn diverging_baseline_is_reported_as_diverged_without_nan() {
     let p = Problem::new(&builtin("ring-4").unwrap());
     let options = CoordinationOptions {
-        method: Method::Relaxation { omega: Some(1.0) },
+        method: named("relaxation").with_omega(1.0),
         // The undamped baseline as such.
         continuation: None,
         ..CoordinationOptions::default()
@@ -362,8 +357,8 @@ fn diverging_baseline_is_reported_as_diverged_without_nan() {
 #[test]
 fn transposed_gradient_rules_descend_and_report_honestly() {
     for (name, method) in [
-        ("dual-arm", Method::Gradient),
-        ("dual-arm-paper", Method::Paper { omega: None }),
+        ("dual-arm", named("gradient")),
+        ("dual-arm-paper", named("paper")),
     ] {
         let p = Problem::new(&builtin(name).unwrap());
         let options = CoordinationOptions {
@@ -404,10 +399,7 @@ fn start_by_exchanges_matches_the_coupled_start() {
     for name in ["dual-arm", "ring-4"] {
         let p = Problem::new(&builtin(name).unwrap());
         let options = CoordinationOptions {
-            method: Method::Anderson {
-                depth: 10,
-                omega: None,
-            },
+            method: anderson(),
             max_iterations: 1,
             ..CoordinationOptions::default()
         };
@@ -446,4 +438,48 @@ fn start_by_exchanges_matches_the_coupled_start() {
             "{name}: first-iteration torques differ by {dtau:e}"
         );
     }
+}
+
+/// In-process subsystems whose simulation answers drift with the round, so that the
+/// start exchanges never settle.
+struct Restless(InProcess);
+
+impl Transport for Restless {
+    fn exchange(
+        &mut self,
+        round: u64,
+        requests: &[Request<'_>],
+    ) -> coordinator::Result<Vec<Response>> {
+        let mut responses = self.0.exchange(round, requests)?;
+        for r in &mut responses {
+            r.positions
+                .iter_mut()
+                .for_each(|p| *p += 1e-3 * round as f64);
+        }
+        Ok(responses)
+    }
+}
+
+/// Start exchanges that do not settle end the run with a status of their own (no
+/// iteration, the initial guess's torques), not with an error.
+#[test]
+fn start_exchanges_that_do_not_settle_are_an_outcome() {
+    let p = Problem::new(&builtin("dual-arm").unwrap());
+    let options = CoordinationOptions::default();
+    let kind = options.method.local_kind();
+    let mut t = Restless(InProcess::new(&p, kind, local_options(kind)).unwrap());
+    let r = coordinate(&p, &mut t, &options).unwrap();
+    assert_eq!(r.status, CoordinationStatus::StartUnsettled, "{}", r.reason);
+    assert!(
+        r.reason.contains("did not settle in 400 rounds"),
+        "{}",
+        r.reason
+    );
+    assert_eq!((r.iterations, r.rounds, r.start_rounds), (0, 400, 400));
+    assert_eq!(r.round_times.len(), 400);
+    assert_eq!(r.torques, coordinator::centralized::initial_guess(&p));
+    let json = RunResult::from_coordination(&p, &r).to_json();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["status"], "start_unsettled");
+    assert_eq!(v["converged"], false);
 }
