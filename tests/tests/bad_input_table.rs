@@ -366,14 +366,14 @@ fn fifty_bad_scenario_files_and_command_lines() {
             "a directory as the scenario",
             "launch",
             folder_arg.clone(),
-            format!("cannot read scenario file {folder_arg}: Is a directory"),
+            format!("scenario {folder_arg} is a folder, not a TOML file"),
         ),
         (
             "a symlink to a directory as the scenario",
             "coordinator",
             shown(&folder_link),
             format!(
-                "cannot read scenario file {}: Is a directory",
+                "scenario {} is a folder, not a TOML file",
                 shown(&folder_link)
             ),
         ),

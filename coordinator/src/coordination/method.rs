@@ -64,8 +64,8 @@ pub struct MethodSettings {
 
 /// A coordination method (docs/model.md "Coordination") and the settings given to it. In JSON (the
 /// coordinator's `--options-json`) `"gradient"` or `{"anderson": {"depth": 5}}`.
-#[derive(Clone, Copy, Serialize, Deserialize)]
-#[serde(try_from = "MethodForm", into = "MethodForm")]
+#[derive(Clone, Copy, Serialize)]
+#[serde(into = "MethodForm")]
 pub struct Method {
     registration: &'static Registration,
     /// The settings given to the method.
@@ -222,33 +222,45 @@ impl std::fmt::Debug for Method {
 }
 
 /// The JSON of a [`Method`]: its name alone, or its name with the settings given.
-#[derive(Serialize, Deserialize)]
+#[derive(Serialize)]
 #[serde(untagged)]
 enum MethodForm {
     Name(String),
     Tagged(BTreeMap<String, MethodSettings>),
 }
 
-impl TryFrom<MethodForm> for Method {
-    type Error = Error;
+/// Reads either form, so that a wrong setting is named (`invalid type: string "ten",
+/// expected usize`) instead of "no variant matched", as an untagged enum would say.
+impl<'de> Deserialize<'de> for Method {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        deserializer.deserialize_any(MethodVisitor)
+    }
+}
 
-    fn try_from(form: MethodForm) -> Result<Self> {
-        match form {
-            MethodForm::Name(name) => Method::named(&name),
-            MethodForm::Tagged(map) => {
-                let count = map.len();
-                let mut entries = map.into_iter();
-                match (entries.next(), entries.next()) {
-                    (Some((name, settings)), None) => {
-                        Ok(Method::named(&name)?.with_settings(settings))
-                    }
-                    _ => Err(Error::Setting {
-                        field: "method".into(),
-                        reason: format!("one method expected, got {count}"),
-                    }),
-                }
-            }
+struct MethodVisitor;
+
+impl<'de> serde::de::Visitor<'de> for MethodVisitor {
+    type Value = Method;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("a method name, or an object {name: settings} with one entry")
+    }
+
+    fn visit_str<E: serde::de::Error>(self, name: &str) -> Result<Method, E> {
+        Method::named(name).map_err(E::custom)
+    }
+
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Method, A::Error> {
+        use serde::de::Error as _;
+        let Some((name, settings)) = map.next_entry::<String, MethodSettings>()? else {
+            return Err(A::Error::custom("one method expected, got none"));
+        };
+        if map.next_key::<String>()?.is_some() {
+            return Err(A::Error::custom("one method expected, got several"));
         }
+        Ok(Method::named(&name)
+            .map_err(A::Error::custom)?
+            .with_settings(settings))
     }
 }
 

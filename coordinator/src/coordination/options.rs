@@ -345,10 +345,15 @@ mod tests {
         }
         for (json, needle) in [
             (r#""steepest""#, "no method `steepest`"),
-            (r#"{"paper":{"omgea":1.0}}"#, "did not match"),
+            (r#"{"paper":{"omgea":1.0}}"#, "unknown field `omgea`"),
             (
                 r#"{"paper":{},"gradient":{}}"#,
-                "one method expected, got 2",
+                "one method expected, got several",
+            ),
+            (r#"{}"#, "one method expected, got none"),
+            (
+                r#"{"anderson":{"depth":"ten"}}"#,
+                "invalid type: string \"ten\", expected usize",
             ),
         ] {
             let e = serde_json::from_str::<Method>(json)
