@@ -27,8 +27,10 @@ pub const DEFAULT_MAX_PROCESSES: usize = 128;
 
 /// What every process of ours holds before its workspaces: code, the allocator's and
 /// the runtime's own memory, iceoryx2's node and management segments (measured: 7.7 MB
-/// peak for the object node of `dual-arm`, whose workspaces hold about 0.5 MB).
-pub const PROCESS_BASELINE: f64 = 10.0 * MIB;
+/// peak for the object node of `dual-arm`, whose workspaces hold about 0.5 MB, as its own
+/// `subsystem-node` binary; 10.6 MB as `launch node`, whose binary also holds the figures,
+/// the fonts and every subcommand).
+pub const PROCESS_BASELINE: f64 = 13.0 * MIB;
 
 /// What `launch` holds to draw a run's figures and write its files, beyond the result.
 pub const FIGURES: f64 = 16.0 * MIB;
