@@ -22,7 +22,7 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use protocol::ipc::{CoordinatorLink, OnDeath, ReceivedResponse, RoundOutcome};
-use protocol::{ProtocolError, Register, SolveStatus as WireStatus, SubsystemId};
+use protocol::{PredictionKind, ProtocolError, Register, SolveStatus as WireStatus, SubsystemId};
 use subsystem_node::local::Response;
 use subsystem_node::model::Problem;
 use subsystem_node::node::codec::{self, wire_id};
@@ -46,12 +46,13 @@ fn send(
     round: u64,
     data: &[f64],
 ) -> std::result::Result<(), ProtocolError> {
-    match kind {
-        RequestKind::Solve => link.send_prediction(id, round, data),
-        RequestKind::Tangent => link.send_tangent(id, round, data),
-        RequestKind::Adjoint => link.send_adjoint(id, round, data),
-        RequestKind::Simulate => link.send_simulate(id, round, data),
-    }
+    let kind = match kind {
+        RequestKind::Solve => PredictionKind::Predict,
+        RequestKind::Tangent => PredictionKind::Tangent,
+        RequestKind::Adjoint => PredictionKind::Adjoint,
+        RequestKind::Simulate => PredictionKind::Simulate,
+    };
+    link.send_request(kind, id, round, data)
 }
 
 fn names(ids: &[SubsystemId]) -> String {
@@ -63,14 +64,8 @@ fn names(ids: &[SubsystemId]) -> String {
 
 /// The subsystem a protocol error is about, when it says.
 fn culprit(e: &ProtocolError) -> String {
-    match e {
-        ProtocolError::ShapeMismatch { subsystem, .. }
-        | ProtocolError::InvalidFrom { subsystem, .. }
-        | ProtocolError::NodeDied(subsystem)
-        | ProtocolError::UnknownSubsystem(subsystem) => subsystem.to_string(),
-        ProtocolError::SubsystemMismatch { expected, .. } => expected.to_string(),
-        _ => "all".into(),
-    }
+    e.subsystem()
+        .map_or_else(|| "all".into(), |s| s.to_string())
 }
 
 /// How the transport brings back a node whose process died.
@@ -216,8 +211,7 @@ impl Iceoryx2Transport {
                 // The replacement starts from round 0, so any round below the current one is
                 // fresh to it; the current request follows at `round`.
                 let replay = if current.is_some() { round - 1 } else { round };
-                self.link
-                    .send_prediction(dead, replay, &base)
+                send(&self.link, RequestKind::Solve, dead, replay, &base)
                     .map_err(|e| transport_error(dead, format!("replaying its last solve: {e}")))?;
                 match self
                     .link

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use protocol::ipc::{live_nodes, remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
-use protocol::{ProtocolError, RunId};
+use protocol::{IpcKind, LinkError, ProtocolError, RunId};
 use subsystem_node::app::{load_scenario, prepare_output_dir, seconds};
 use subsystem_node::model::Problem;
 use subsystem_node::node::codec::node_specs;
@@ -123,11 +123,15 @@ pub fn run(args: &CoordinatorArgs) -> Result<ExitCode> {
     let link = loop {
         match CoordinatorLink::create(run, &specs, &link_options) {
             Ok(link) => break link,
-            Err(ProtocolError::Ipc { ref message, .. })
-                if message.contains("AlreadyExists") && Instant::now() < retry_until =>
-            {
+            Err(ProtocolError::Link(LinkError::Ipc {
+                kind: IpcKind::AlreadyExists,
+                ..
+            })) if Instant::now() < retry_until => {
                 std::thread::sleep(Duration::from_millis(50));
                 claim_run(run)?;
+            }
+            Err(e @ ProtocolError::Link(LinkError::Interrupted)) => {
+                return Err(e).with_context(|| format!("creating the services of run {run}"))
             }
             Err(e) => {
                 return Err(e).with_context(|| {
@@ -273,12 +277,12 @@ fn remove_leftovers(run: &RunId, patience: Duration) {
     loop {
         match remove_run_leftovers(run) {
             Ok(_) => return,
-            Err(ProtocolError::RunStillAlive { alive, .. }) if Instant::now() < deadline => {
+            Err(LinkError::RunStillAlive { alive, .. }) if Instant::now() < deadline => {
                 // Nodes exit within milliseconds of Shutdown: a short, bounded retry.
                 let _ = alive;
                 std::thread::sleep(Duration::from_millis(50));
             }
-            Err(ProtocolError::RunStillAlive { alive, .. }) => {
+            Err(LinkError::RunStillAlive { alive, .. }) => {
                 info!(run = %run, alive, "nodes still up; they remove the run's leftovers");
                 return;
             }

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use protocol::ipc::{all_leftovers, remove_run_leftovers};
-use protocol::{ProtocolError, RunId};
+use protocol::{LinkError, RunId};
 
 /// Arguments of `launch clean`.
 #[derive(Debug, Clone, clap::Args)]
@@ -63,7 +63,7 @@ pub fn run(args: CleanArgs, quiet: bool) -> Result<ExitCode> {
                     println!("run {}: removed {} file(s)", left.run, paths.len());
                 }
             }
-            Err(ProtocolError::RunStillAlive { alive, .. }) => {
+            Err(LinkError::RunStillAlive { alive, .. }) => {
                 live += 1;
                 if !quiet {
                     println!(

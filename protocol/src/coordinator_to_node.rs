@@ -4,7 +4,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    check_common, check_len, control, Expected, MessageKind, ProtocolError, Shape, SubsystemId,
+    check_common, check_len, control, Expected, MessageKind, Shape, SubsystemId, WireError,
     PROTOCOL_VERSION,
 };
 
@@ -80,7 +80,7 @@ pub enum ToNode<'a> {
 impl<'a> ToNode<'a> {
     /// The header to send with [`ToNode::payload`]; `Err(PayloadLength)` if `data` does not
     /// have the length its shape promises.
-    pub fn header(&self) -> Result<PredictionHeader, ProtocolError> {
+    pub fn header(&self) -> Result<PredictionHeader, WireError> {
         Ok(match *self {
             ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) | ToNode::Simulate(p) => {
                 check_len(p.shape, p.data)?;
@@ -138,17 +138,43 @@ impl<'a> ToNode<'a> {
     }
 }
 
+/// Which of the four requests a prediction-shaped message is: what the one send path of
+/// the coordinator's link takes (see `ipc::CoordinatorLink::send_request`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PredictionKind {
+    /// [`ToNode::Predict`]: solve against these predictions.
+    Predict,
+    /// [`ToNode::Tangent`]: the directional derivative along these tangents.
+    Tangent,
+    /// [`ToNode::Adjoint`]: the transposed derivative for these weights.
+    Adjoint,
+    /// [`ToNode::Simulate`]: report with the torques held.
+    Simulate,
+}
+
+impl PredictionKind {
+    /// The message of this kind carrying `prediction`.
+    pub fn message(self, prediction: Prediction<'_>) -> ToNode<'_> {
+        match self {
+            PredictionKind::Predict => ToNode::Predict(prediction),
+            PredictionKind::Tangent => ToNode::Tangent(prediction),
+            PredictionKind::Adjoint => ToNode::Adjoint(prediction),
+            PredictionKind::Simulate => ToNode::Simulate(prediction),
+        }
+    }
+}
+
 /// Decodes a received prediction or tangent; checks version, kind, nonce, subsystem, round,
 /// shape, payload length and proximal weight (a `Shutdown` skips the shape checks). Never panics.
 pub fn decode<'a>(
     header: &PredictionHeader,
     payload: &'a [f64],
     expected: &Expected,
-) -> Result<ToNode<'a>, ProtocolError> {
+) -> Result<ToNode<'a>, WireError> {
     let kind = MessageKind::from_code(header.kind);
     // Version first: a peer of another version may use other kind codes.
     if header.protocol_version != PROTOCOL_VERSION {
-        return Err(ProtocolError::VersionMismatch {
+        return Err(WireError::VersionMismatch {
             ours: PROTOCOL_VERSION,
             theirs: header.protocol_version,
         });
@@ -160,7 +186,7 @@ pub fn decode<'a>(
         | Some(MessageKind::Simulate) => true,
         Some(MessageKind::Shutdown) => false,
         _ => {
-            return Err(ProtocolError::UnexpectedKind {
+            return Err(WireError::UnexpectedKind {
                 kind: header.kind,
                 channel: "coordinator_to_node",
             })
@@ -179,7 +205,7 @@ pub fn decode<'a>(
     )?;
     let subsystem = SubsystemId::from_code(header.subsystem);
     if is_predict && !(header.proximal_weight.is_finite() && header.proximal_weight >= 0.0) {
-        return Err(ProtocolError::InvalidProximalWeight {
+        return Err(WireError::InvalidProximalWeight {
             subsystem,
             stage: header.stage,
             weight: header.proximal_weight,
@@ -243,13 +269,13 @@ pub enum ControlToNode {
 
 impl ControlToNode {
     /// Encodes with the version prefix (see [`crate::control`]).
-    pub fn encode(&self) -> Result<Vec<u8>, ProtocolError> {
+    pub fn encode(&self) -> Result<Vec<u8>, WireError> {
         control::encode(self)
     }
 
     /// Decodes bytes from the wire; `Err` (never a panic) on garbage, trailing bytes or
     /// another protocol version.
-    pub fn decode(bytes: &[u8]) -> Result<Self, ProtocolError> {
+    pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
         control::decode(bytes)
     }
 }

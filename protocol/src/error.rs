@@ -1,12 +1,39 @@
-//! The one error type of the protocol crate.
+//! The errors of the protocol crate, in two kinds: [`WireError`], what a decoder, an encoder
+//! or a name parser can say about bytes and names (pure, no I/O), and [`LinkError`], what
+//! goes wrong at run time on an iceoryx2 link (its calls, liveness, deadlines, cleanup).
+//! [`ProtocolError`], the crate's error, is one of the two.
+//!
+//! Every variant that a caller decides on is typed: an iceoryx2 failure carries an
+//! [`IpcKind`] besides its rendered detail, so that nobody matches on a message.
 
 use crate::naming::SubsystemId;
 
-/// Everything that can go wrong on the wire: bad names, bad messages, transport failures.
-///
-/// Decoders return these instead of panicking; each variant says when it happens.
+/// The error of the protocol crate: a wire error or a link error.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum ProtocolError {
+    /// Bad bytes or a bad name (see [`WireError`]).
+    #[error(transparent)]
+    Wire(#[from] WireError),
+    /// A failure of an iceoryx2 link at run time (see [`LinkError`]).
+    #[error(transparent)]
+    Link(#[from] LinkError),
+}
+
+impl ProtocolError {
+    /// The subsystem the error is about, when it names one.
+    pub fn subsystem(&self) -> Option<SubsystemId> {
+        match self {
+            ProtocolError::Wire(e) => e.subsystem(),
+            ProtocolError::Link(e) => e.subsystem(),
+        }
+    }
+}
+
+/// What a decoder, an encoder or a name parser can say: a message or a name is not what the
+/// receiver accepts. Decoders return these instead of panicking; each variant says when it
+/// happens.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum WireError {
     /// A run id was empty, too long or contained a character other than an ASCII
     /// letter, digit, `-` or `_`.
     #[error("invalid run id {text:?}: {reason}")]
@@ -122,17 +149,6 @@ pub enum ProtocolError {
         got: usize,
     },
 
-    /// A message to send is larger than the slice capacity fixed when the port was created.
-    #[error("message of {len} f64 values exceeds the capacity {capacity} of service {service}")]
-    PayloadTooLarge {
-        /// The service the message was for.
-        service: String,
-        /// The message length.
-        len: usize,
-        /// `initial_max_slice_len` of the publisher.
-        capacity: usize,
-    },
-
     /// A control message could not be bincode-encoded (should not happen for our types).
     #[error("cannot encode control message: {0}")]
     Encode(String),
@@ -142,7 +158,7 @@ pub enum ProtocolError {
     #[error("cannot decode control message: {0}")]
     Decode(String),
 
-    /// A `Register` arrived on the channel of another subsystem.
+    /// A `Register` or `Ready` arrived on the channel of another subsystem.
     #[error("registration on the channel of {channel} claims to be {claimed}")]
     RegistrationMismatch {
         /// The subsystem whose channel carried the message.
@@ -150,33 +166,62 @@ pub enum ProtocolError {
         /// The subsystem named in the message.
         claimed: SubsystemId,
     },
+}
 
-    /// A message from `subsystem` failed a check (version, kind, shape, length, status,
-    /// registration); `source` says which. Returned by the coordinator's waits so that the
-    /// error names the sender.
-    #[error("invalid message from {subsystem}: {source}")]
-    InvalidFrom {
-        /// The sender (the channel the message came on).
-        subsystem: SubsystemId,
-        /// The failed check.
-        source: Box<ProtocolError>,
+impl WireError {
+    /// The subsystem the error is about, when it names one: the sender or the channel.
+    pub fn subsystem(&self) -> Option<SubsystemId> {
+        match self {
+            WireError::ShapeMismatch { subsystem, .. }
+            | WireError::InvalidProximalWeight { subsystem, .. } => Some(*subsystem),
+            WireError::SubsystemMismatch { expected, .. } => Some(*expected),
+            WireError::RegistrationMismatch { channel, .. } => Some(*channel),
+            _ => None,
+        }
+    }
+}
+
+/// What kind of iceoryx2 failure a [`LinkError::Ipc`] is, for the callers that decide on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IpcKind {
+    /// A service of that name exists already: a live coordinator of the same run, or the
+    /// services of a dead one that are still being removed.
+    AlreadyExists,
+    /// Any other failure (the error's detail says which).
+    Other,
+}
+
+/// A failure of an iceoryx2 link at run time: an iceoryx2 call, a deadline, a dead process,
+/// a signal, or the cleanup of a run's files.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum LinkError {
+    /// An iceoryx2 call failed; `what` names the operation and the service.
+    #[error("iceoryx2: {what}: {detail}")]
+    Ipc {
+        /// The operation and the service, e.g. `create publisher on armada/r1/node_to_coordinator/arm-1`.
+        what: String,
+        /// The kind of failure, where a caller decides on it.
+        kind: IpcKind,
+        /// iceoryx2's error, rendered (for people, never matched).
+        detail: String,
     },
 
-    /// A link was asked about a subsystem it was not created for.
-    #[error("subsystem {0} is not part of this run")]
-    UnknownSubsystem(SubsystemId),
+    /// A message to send is larger than the slice capacity fixed when the port was created.
+    #[error("message of {len} values exceeds the capacity {capacity} of service {service}")]
+    PayloadTooLarge {
+        /// The service the message was for.
+        service: String,
+        /// The message length.
+        len: usize,
+        /// `initial_max_slice_len` of the publisher.
+        capacity: usize,
+    },
 
-    /// A subsystem appears twice in the list given to the coordinator link.
-    #[error("subsystem {0} listed twice")]
-    DuplicateSubsystem(SubsystemId),
-
-    /// An iceoryx2 call failed; `what` names the operation and the service.
-    #[error("iceoryx2: {what}: {message}")]
-    Ipc {
-        /// The operation and the service, e.g. `create publisher for armada/r1/node_to_coordinator/arm-1`.
-        what: String,
-        /// iceoryx2's error, rendered.
-        message: String,
+    /// A send found no publisher: an earlier change of the response capacity failed.
+    #[error("no publisher on service {service} (a capacity change failed)")]
+    NoPublisher {
+        /// The service.
+        service: String,
     },
 
     /// A node could not open the services of its run before its deadline: the coordinator
@@ -203,13 +248,41 @@ pub enum ProtocolError {
         missing: Vec<SubsystemId>,
     },
 
-    /// A node process of the run died (found dead by iceoryx2's liveness scan).
+    /// A node process of the run died (found dead by the liveness scan), or was replaced
+    /// while the coordinator waited for its `Ready`.
     #[error("node process of {0} died")]
     NodeDied(SubsystemId),
 
     /// SIGINT or SIGTERM arrived while waiting.
     #[error("termination requested by signal while waiting")]
     Interrupted,
+
+    /// A message from `subsystem` failed a check (version, kind, shape, length, status,
+    /// registration); `source` says which. The coordinator's waits return it, so that the
+    /// error names the sender.
+    #[error("invalid message from {subsystem}: {source}")]
+    InvalidFrom {
+        /// The sender (the channel the message came on).
+        subsystem: SubsystemId,
+        /// The failed check.
+        source: WireError,
+    },
+
+    /// A link was asked about a subsystem it was not created for.
+    #[error("subsystem {0} is not part of this run")]
+    UnknownSubsystem(SubsystemId),
+
+    /// A subsystem appears twice in the list given to the coordinator link.
+    #[error("subsystem {0} listed twice")]
+    DuplicateSubsystem(SubsystemId),
+
+    /// A node was asked to report `Ready` before any `Setup` gave it a session nonce.
+    #[error("Ready before Setup: no session nonce yet")]
+    NotSetUp,
+
+    /// The other end of a link is gone (an in-memory link whose peer dropped).
+    #[error("link closed: {0}")]
+    Closed(String),
 
     /// Cleanup was asked for a run that still has live iceoryx2 nodes.
     #[error("run {run} still has {alive} live iceoryx2 node(s); refusing to remove its files")]
@@ -230,12 +303,34 @@ pub enum ProtocolError {
     },
 }
 
-impl ProtocolError {
-    /// Wraps an iceoryx2 error with the operation that failed.
+impl LinkError {
+    /// Wraps an iceoryx2 error (of no kind a caller decides on) with the operation that
+    /// failed.
     pub(crate) fn ipc(what: impl Into<String>, err: impl core::fmt::Debug) -> Self {
-        ProtocolError::Ipc {
+        Self::ipc_kind(what, IpcKind::Other, err)
+    }
+
+    /// Wraps an iceoryx2 error of a known kind.
+    pub(crate) fn ipc_kind(
+        what: impl Into<String>,
+        kind: IpcKind,
+        err: impl core::fmt::Debug,
+    ) -> Self {
+        LinkError::Ipc {
             what: what.into(),
-            message: format!("{err:?}"),
+            kind,
+            detail: format!("{err:?}"),
+        }
+    }
+
+    /// The subsystem the error is about, when it names one.
+    pub fn subsystem(&self) -> Option<SubsystemId> {
+        match self {
+            LinkError::InvalidFrom { subsystem, .. } => Some(*subsystem),
+            LinkError::NodeDied(s)
+            | LinkError::UnknownSubsystem(s)
+            | LinkError::DuplicateSubsystem(s) => Some(*s),
+            _ => None,
         }
     }
 }

@@ -19,9 +19,9 @@ pub mod naming;
 pub mod node_to_coordinator;
 
 pub use coordinator_to_node::{
-    ControlToNode, Prediction, PredictionHeader, Setup, Shutdown, ToNode,
+    ControlToNode, Prediction, PredictionHeader, PredictionKind, Setup, Shutdown, ToNode,
 };
-pub use error::ProtocolError;
+pub use error::{IpcKind, LinkError, ProtocolError, WireError};
 pub use naming::{run_config, service_name, Channel, RunId, SubsystemId};
 pub use node_to_coordinator::{
     ControlToCoordinator, Ready, Register, Response, ResponseHeader, SolveStatus, SolveSummary,
@@ -117,7 +117,7 @@ pub enum RoundRule {
 }
 
 impl RoundRule {
-    pub(crate) fn check(self, got: u64) -> Result<(), ProtocolError> {
+    pub(crate) fn check(self, got: u64) -> Result<(), WireError> {
         let (ok, expected) = match self {
             RoundRule::Exactly(r) => (got == r, r),
             RoundRule::AtLeast(r) => (got >= r, r),
@@ -125,7 +125,7 @@ impl RoundRule {
         if ok {
             Ok(())
         } else {
-            Err(ProtocolError::RoundMismatch { expected, got })
+            Err(WireError::RoundMismatch { expected, got })
         }
     }
 }
@@ -154,22 +154,22 @@ pub(crate) fn check_common(
     payload_len: usize,
     expected: &Expected,
     check_shape: bool,
-) -> Result<(), ProtocolError> {
+) -> Result<(), WireError> {
     if protocol_version != PROTOCOL_VERSION {
-        return Err(ProtocolError::VersionMismatch {
+        return Err(WireError::VersionMismatch {
             ours: PROTOCOL_VERSION,
             theirs: protocol_version,
         });
     }
     if nonce != expected.nonce {
-        return Err(ProtocolError::NonceMismatch {
+        return Err(WireError::NonceMismatch {
             expected: expected.nonce,
             got: nonce,
         });
     }
     let got = SubsystemId::from_code(subsystem);
     if got != expected.subsystem {
-        return Err(ProtocolError::SubsystemMismatch {
+        return Err(WireError::SubsystemMismatch {
             expected: expected.subsystem,
             got,
         });
@@ -179,7 +179,7 @@ pub(crate) fn check_common(
         return Ok(());
     }
     if shape != expected.shape {
-        return Err(ProtocolError::ShapeMismatch {
+        return Err(WireError::ShapeMismatch {
             subsystem: got,
             expected_sequences: expected.shape.n_sequences,
             expected_samples: expected.shape.samples,
@@ -189,7 +189,7 @@ pub(crate) fn check_common(
     }
     let want = shape.payload_len().unwrap_or(usize::MAX);
     if payload_len != want {
-        return Err(ProtocolError::PayloadLength {
+        return Err(WireError::PayloadLength {
             expected: want,
             got: payload_len,
         });
@@ -198,10 +198,10 @@ pub(crate) fn check_common(
 }
 
 /// Checks that `data` has the length `shape` promises (used before sending).
-pub(crate) fn check_len(shape: Shape, data: &[f64]) -> Result<(), ProtocolError> {
+pub(crate) fn check_len(shape: Shape, data: &[f64]) -> Result<(), WireError> {
     let want = shape.payload_len().unwrap_or(usize::MAX);
     if data.len() != want {
-        return Err(ProtocolError::PayloadLength {
+        return Err(WireError::PayloadLength {
             expected: want,
             got: data.len(),
         });

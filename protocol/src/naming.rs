@@ -9,7 +9,7 @@ use core::str::FromStr;
 
 use iceoryx2::prelude::{FileName, SemanticString};
 
-use crate::ProtocolError;
+use crate::WireError;
 
 /// Longest run id accepted. The iceoryx2 prefix built from it ([`RunId::prefix`]) is then at
 /// most 42 bytes, far inside iceoryx2's 255-byte file-name limit (prefix + hash + suffix must
@@ -24,8 +24,8 @@ pub struct RunId(String);
 
 impl RunId {
     /// Validates `text` as a run id.
-    pub fn new(text: &str) -> Result<Self, ProtocolError> {
-        let bad = |reason| ProtocolError::InvalidRunId {
+    pub fn new(text: &str) -> Result<Self, WireError> {
+        let bad = |reason| WireError::InvalidRunId {
             text: text.to_owned(),
             reason,
         };
@@ -90,7 +90,7 @@ impl fmt::Display for RunId {
 }
 
 impl FromStr for RunId {
-    type Err = ProtocolError;
+    type Err = WireError;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Self::new(s)
     }
@@ -107,10 +107,10 @@ pub enum SubsystemId {
 
 impl SubsystemId {
     /// Arm `index` (1-based); `Err` for 0.
-    pub fn arm(index: u32) -> Result<Self, ProtocolError> {
+    pub fn arm(index: u32) -> Result<Self, WireError> {
         NonZeroU32::new(index)
             .map(SubsystemId::Arm)
-            .ok_or(ProtocolError::InvalidSubsystemCode { code: index })
+            .ok_or(WireError::InvalidSubsystemCode { code: index })
     }
 
     /// The code carried in hot-path headers: 0 = object, `i` = arm `i`.
@@ -140,10 +140,10 @@ impl fmt::Display for SubsystemId {
 }
 
 impl FromStr for SubsystemId {
-    type Err = ProtocolError;
+    type Err = WireError;
     /// Accepts exactly the displayed forms: `object`, `arm-<i>` (no sign, no leading zero).
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let bad = || ProtocolError::InvalidSubsystem { text: s.to_owned() };
+        let bad = || WireError::InvalidSubsystem { text: s.to_owned() };
         if s == "object" {
             return Ok(SubsystemId::Object);
         }
@@ -209,13 +209,21 @@ pub fn service_name(run: &RunId, channel: Channel, subsystem: &SubsystemId) -> S
     format!("armada/{run}/{channel}/{subsystem}")
 }
 
-/// The iceoryx2 config of a run: defaults plus `global.prefix` = [`RunId::prefix`].
+/// The iceoryx2 config of a run: defaults plus `global.prefix` = [`RunId::prefix`], and
+/// no sweep for dead nodes when an iceoryx2 node is created or dropped.
 ///
-/// Pass it to every `NodeBuilder::config` of the run (coordinator and nodes alike).
+/// Pass it to every `NodeBuilder::config` of the run (coordinator and nodes alike). The
+/// links' own liveness scans remove dead nodes, with this config; iceoryx2's sweeps would
+/// also take nodes that other processes of the run are still creating for dead, and clean
+/// those with iceoryx2's global config, not the run's (its warning "no config file was
+/// loaded" in many processes of a large run). A dead node in a service is still cleaned
+/// up when the service is opened.
 pub fn run_config(run: &RunId) -> iceoryx2::config::Config {
     let mut config = iceoryx2::config::Config::default();
     // A validated run id gives at most 42 ASCII bytes without '/' or NUL: always a valid name.
     config.global.prefix = FileName::new(run.prefix().as_bytes())
         .expect("a validated run id always yields a valid iceoryx2 prefix");
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
     config
 }

@@ -4,7 +4,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    check_common, check_len, control, Expected, MessageKind, ProtocolError, Shape, SubsystemId,
+    check_common, check_len, control, Expected, MessageKind, Shape, SubsystemId, WireError,
     PROTOCOL_VERSION,
 };
 
@@ -70,14 +70,14 @@ impl SolveStatus {
     }
 
     /// Parses a wire value.
-    pub fn from_code(code: u32) -> Result<Self, ProtocolError> {
+    pub fn from_code(code: u32) -> Result<Self, WireError> {
         Ok(match code {
             1 => SolveStatus::Converged,
             2 => SolveStatus::MaxIterations,
             3 => SolveStatus::MaxTime,
             4 => SolveStatus::Stalled,
             5 => SolveStatus::Failed,
-            _ => return Err(ProtocolError::UnknownStatus { code }),
+            _ => return Err(WireError::UnknownStatus { code }),
         })
     }
 }
@@ -121,7 +121,7 @@ pub struct Response<'a> {
 impl<'a> Response<'a> {
     /// The header to send with `data`; `Err(PayloadLength)` if `data` does not have the
     /// length its shape promises.
-    pub fn header(&self) -> Result<ResponseHeader, ProtocolError> {
+    pub fn header(&self) -> Result<ResponseHeader, WireError> {
         check_len(self.shape, self.data)?;
         Ok(ResponseHeader {
             protocol_version: PROTOCOL_VERSION,
@@ -149,15 +149,15 @@ pub fn decode<'a>(
     header: &ResponseHeader,
     payload: &'a [f64],
     expected: &Expected,
-) -> Result<Response<'a>, ProtocolError> {
+) -> Result<Response<'a>, WireError> {
     if header.protocol_version != PROTOCOL_VERSION {
-        return Err(ProtocolError::VersionMismatch {
+        return Err(WireError::VersionMismatch {
             ours: PROTOCOL_VERSION,
             theirs: header.protocol_version,
         });
     }
     if MessageKind::from_code(header.kind) != Some(MessageKind::Response) {
-        return Err(ProtocolError::UnexpectedKind {
+        return Err(WireError::UnexpectedKind {
             kind: header.kind,
             channel: "node_to_coordinator",
         });
@@ -213,15 +213,15 @@ impl Register {
     }
 
     /// The coordinator's check at registration: same protocol version, right channel.
-    pub fn validate(&self, channel: SubsystemId) -> Result<(), ProtocolError> {
+    pub fn validate(&self, channel: SubsystemId) -> Result<(), WireError> {
         if self.protocol_version != PROTOCOL_VERSION {
-            return Err(ProtocolError::VersionMismatch {
+            return Err(WireError::VersionMismatch {
                 ours: PROTOCOL_VERSION,
                 theirs: self.protocol_version,
             });
         }
         if self.subsystem != channel {
-            return Err(ProtocolError::RegistrationMismatch {
+            return Err(WireError::RegistrationMismatch {
                 channel,
                 claimed: self.subsystem,
             });
@@ -255,13 +255,13 @@ pub enum ControlToCoordinator {
 
 impl ControlToCoordinator {
     /// Encodes with the version prefix (see [`crate::control`]).
-    pub fn encode(&self) -> Result<Vec<u8>, ProtocolError> {
+    pub fn encode(&self) -> Result<Vec<u8>, WireError> {
         control::encode(self)
     }
 
     /// Decodes bytes from the wire; `Err` (never a panic) on garbage, trailing bytes or
     /// another protocol version.
-    pub fn decode(bytes: &[u8]) -> Result<Self, ProtocolError> {
+    pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
         control::decode(bytes)
     }
 }

@@ -9,7 +9,7 @@ use protocol::ipc::{
     remove_run_leftovers, run_leftovers, CoordinatorLink, CoordinatorOptions, NodeLink,
     NodeOptions, NodeSpec, RoundOutcome,
 };
-use protocol::{RunId, Shape, SubsystemId};
+use protocol::{PredictionKind, RunId, Shape, SubsystemId};
 
 const CHILD_ENV: &str = "ARMADA_CHILD_RUN";
 
@@ -60,7 +60,8 @@ fn dead_node_is_reported() {
     let mut child = ChildGuard(child);
     link.wait_registrations(Instant::now() + Duration::from_secs(20))
         .unwrap();
-    link.send_prediction(arm1, 1, &[0.0; 32]).unwrap();
+    link.send_request(PredictionKind::Predict, arm1, 1, &[0.0; 32])
+        .unwrap();
 
     child.0.kill().unwrap(); // SIGKILL: no cleanup by the node.
     child.0.wait().unwrap();

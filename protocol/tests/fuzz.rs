@@ -4,7 +4,7 @@
 use proptest::prelude::*;
 use protocol::{
     coordinator_to_node, node_to_coordinator, ControlToCoordinator, ControlToNode, Expected,
-    PredictionHeader, ProtocolError, ResponseHeader, RoundRule, Setup, Shape, SubsystemId,
+    PredictionHeader, ResponseHeader, RoundRule, Setup, Shape, SubsystemId, WireError,
     PROTOCOL_VERSION,
 };
 
@@ -66,10 +66,10 @@ proptest! {
                 prop_assert_eq!(nonce, 42);
             }
             Err(e) => prop_assert!(matches!(e,
-                ProtocolError::VersionMismatch { .. } | ProtocolError::UnexpectedKind { .. }
-                | ProtocolError::NonceMismatch { .. } | ProtocolError::RoundMismatch { .. }
-                | ProtocolError::SubsystemMismatch { .. } | ProtocolError::ShapeMismatch { .. }
-                | ProtocolError::PayloadLength { .. }), "{e}"),
+                WireError::VersionMismatch { .. } | WireError::UnexpectedKind { .. }
+                | WireError::NonceMismatch { .. } | WireError::RoundMismatch { .. }
+                | WireError::SubsystemMismatch { .. } | WireError::ShapeMismatch { .. }
+                | WireError::PayloadLength { .. }), "{e}"),
         }
     }
 
@@ -95,10 +95,10 @@ proptest! {
                 prop_assert_eq!(round, 3);
             }
             Err(e) => prop_assert!(matches!(e,
-                ProtocolError::VersionMismatch { .. } | ProtocolError::UnexpectedKind { .. }
-                | ProtocolError::NonceMismatch { .. } | ProtocolError::RoundMismatch { .. }
-                | ProtocolError::SubsystemMismatch { .. } | ProtocolError::ShapeMismatch { .. }
-                | ProtocolError::PayloadLength { .. } | ProtocolError::UnknownStatus { .. }), "{e}"),
+                WireError::VersionMismatch { .. } | WireError::UnexpectedKind { .. }
+                | WireError::NonceMismatch { .. } | WireError::RoundMismatch { .. }
+                | WireError::SubsystemMismatch { .. } | WireError::ShapeMismatch { .. }
+                | WireError::PayloadLength { .. } | WireError::UnknownStatus { .. }), "{e}"),
         }
     }
 }

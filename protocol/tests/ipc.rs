@@ -9,8 +9,8 @@ use protocol::ipc::{
     NodeOptions, NodeSpec, RoundOutcome,
 };
 use protocol::{
-    ControlToNode, ProtocolError, RoundRule, RunId, Shape, SolveStatus, SolveSummary, SubsystemId,
-    ToNode,
+    ControlToNode, LinkError, PredictionKind, ProtocolError, RoundRule, RunId, Shape, SolveStatus,
+    SolveSummary, SubsystemId, ToNode,
 };
 
 const WAIT: Duration = Duration::from_secs(10);
@@ -112,7 +112,8 @@ fn coordinator_session(run: &RunId, subsystems: &[SubsystemId], rounds: u64) {
     for round in 1..=rounds {
         for spec in &specs {
             let data = vec![spec.subsystem.code() as f64; spec.prediction.payload_len().unwrap()];
-            link.send_prediction(spec.subsystem, round, &data).unwrap();
+            link.send_request(PredictionKind::Predict, spec.subsystem, round, &data)
+                .unwrap();
         }
         match link.wait_responses(round, Instant::now() + WAIT).unwrap() {
             RoundOutcome::Complete(responses) => {
@@ -181,7 +182,10 @@ fn node_open_times_out_without_coordinator() {
     };
     let started = Instant::now();
     let err = NodeLink::open(&run, arm(1), 16, &options).unwrap_err();
-    assert!(matches!(err, ProtocolError::OpenTimeout { .. }), "{err}");
+    assert!(
+        matches!(err, ProtocolError::Link(LinkError::OpenTimeout { .. })),
+        "{err}"
+    );
     assert!(started.elapsed() < Duration::from_secs(3));
 }
 
@@ -208,9 +212,9 @@ fn round_times_out_and_names_the_missing() {
         .unwrap_err();
     assert_eq!(
         err,
-        ProtocolError::RegistrationTimeout {
+        ProtocolError::Link(LinkError::RegistrationTimeout {
             missing: vec![arm(1)]
-        }
+        })
     );
 }
 
@@ -231,9 +235,9 @@ fn runs_with_different_ids_do_not_see_each_other() {
         .unwrap_err();
     assert_eq!(
         err,
-        ProtocolError::RegistrationTimeout {
+        ProtocolError::Link(LinkError::RegistrationTimeout {
             missing: vec![arm(1)]
-        }
+        })
     );
     drop(node);
 }
@@ -266,7 +270,7 @@ fn cleanup_refuses_while_the_run_is_alive() {
         CoordinatorLink::create(&run, &[spec(arm(1))], &CoordinatorOptions::default()).unwrap();
     let err = remove_run_leftovers(&run).unwrap_err();
     assert!(
-        matches!(err, ProtocolError::RunStillAlive { alive: 1, .. }),
+        matches!(err, LinkError::RunStillAlive { alive: 1, .. }),
         "{err}"
     );
     drop(link);

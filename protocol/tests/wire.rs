@@ -2,9 +2,8 @@
 
 use protocol::{
     coordinator_to_node, node_to_coordinator, service_name, Channel, ControlToCoordinator,
-    ControlToNode, Expected, MessageKind, Prediction, ProtocolError, Register, Response, RoundRule,
-    RunId, Setup, Shape, Shutdown, SolveStatus, SolveSummary, SubsystemId, ToNode,
-    PROTOCOL_VERSION,
+    ControlToNode, Expected, MessageKind, Prediction, Register, Response, RoundRule, RunId, Setup,
+    Shape, Shutdown, SolveStatus, SolveSummary, SubsystemId, ToNode, WireError, PROTOCOL_VERSION,
 };
 
 fn arm(i: u32) -> SubsystemId {
@@ -32,7 +31,7 @@ fn subsystem_names_round_trip_and_errors_name_the_text() {
         "arm-99999999999",
     ] {
         let err = bad.parse::<SubsystemId>().unwrap_err();
-        assert_eq!(err, ProtocolError::InvalidSubsystem { text: bad.into() });
+        assert_eq!(err, WireError::InvalidSubsystem { text: bad.into() });
         assert!(err.to_string().contains(&format!("{bad:?}")));
     }
     assert!(SubsystemId::arm(0).is_err());
@@ -46,7 +45,7 @@ fn run_ids_are_validated() {
     for bad in ["", "a b", "a/b", "a.b", "é", &"x".repeat(33)] {
         let err = RunId::new(bad).unwrap_err();
         assert!(
-            matches!(err, ProtocolError::InvalidRunId { ref text, .. } if text == bad),
+            matches!(err, WireError::InvalidRunId { ref text, .. } if text == bad),
             "{err}"
         );
     }
@@ -121,7 +120,7 @@ fn prediction_round_trip_and_rejections() {
     };
     assert_eq!(
         bad(h, &data, &exp),
-        ProtocolError::VersionMismatch {
+        WireError::VersionMismatch {
             ours: PROTOCOL_VERSION,
             theirs: 99
         }
@@ -132,7 +131,7 @@ fn prediction_round_trip_and_rejections() {
     };
     assert!(matches!(
         bad(h, &data, &exp),
-        ProtocolError::UnexpectedKind { kind: 3, .. }
+        WireError::UnexpectedKind { kind: 3, .. }
     ));
     // A continuation weight that no proximal term can have.
     for weight in [-1.0, f64::NAN, f64::INFINITY] {
@@ -142,18 +141,18 @@ fn prediction_round_trip_and_rejections() {
         };
         assert!(matches!(
             bad(h, &data, &exp),
-            ProtocolError::InvalidProximalWeight { stage: 3, .. }
+            WireError::InvalidProximalWeight { stage: 3, .. }
         ));
     }
     let h = protocol::PredictionHeader { kind: 77, ..header };
     assert!(matches!(
         bad(h, &data, &exp),
-        ProtocolError::UnexpectedKind { kind: 77, .. }
+        WireError::UnexpectedKind { kind: 77, .. }
     ));
     let h = protocol::PredictionHeader { nonce: 1, ..header };
     assert_eq!(
         bad(h, &data, &exp),
-        ProtocolError::NonceMismatch {
+        WireError::NonceMismatch {
             expected: NONCE,
             got: 1
         }
@@ -161,14 +160,14 @@ fn prediction_round_trip_and_rejections() {
     let h = protocol::PredictionHeader { round: 4, ..header };
     assert_eq!(
         bad(h, &data, &exp),
-        ProtocolError::RoundMismatch {
+        WireError::RoundMismatch {
             expected: 5,
             got: 4
         }
     );
     assert_eq!(
         bad(h, &data, &expected(arm(2), RoundRule::AtLeast(5), shape)),
-        ProtocolError::RoundMismatch {
+        WireError::RoundMismatch {
             expected: 5,
             got: 4
         }
@@ -179,7 +178,7 @@ fn prediction_round_trip_and_rejections() {
     };
     assert_eq!(
         bad(h, &data, &exp),
-        ProtocolError::SubsystemMismatch {
+        WireError::SubsystemMismatch {
             expected: arm(2),
             got: SubsystemId::Object
         }
@@ -190,7 +189,7 @@ fn prediction_round_trip_and_rejections() {
     };
     assert!(matches!(
         bad(h, &data, &exp),
-        ProtocolError::ShapeMismatch {
+        WireError::ShapeMismatch {
             got_sequences: 3,
             ..
         }
@@ -201,11 +200,11 @@ fn prediction_round_trip_and_rejections() {
     };
     assert!(matches!(
         bad(h, &data, &exp),
-        ProtocolError::ShapeMismatch { got_samples: 2, .. }
+        WireError::ShapeMismatch { got_samples: 2, .. }
     ));
     assert_eq!(
         bad(header, &data[..11], &exp),
-        ProtocolError::PayloadLength {
+        WireError::PayloadLength {
             expected: 12,
             got: 11
         }
@@ -222,7 +221,7 @@ fn prediction_round_trip_and_rejections() {
     );
     assert!(matches!(
         bad(huge, &data, &exp_huge),
-        ProtocolError::PayloadLength { .. }
+        WireError::PayloadLength { .. }
     ));
 
     // Sending side: data must match its shape.
@@ -237,7 +236,7 @@ fn prediction_round_trip_and_rejections() {
     });
     assert_eq!(
         wrong.header().unwrap_err(),
-        ProtocolError::PayloadLength {
+        WireError::PayloadLength {
             expected: 12,
             got: 3
         }
@@ -266,7 +265,7 @@ fn hot_shutdown_round_trip() {
     let exp = expected(arm(1), RoundRule::AtLeast(0), Shape::new(65, 801));
     assert!(matches!(
         coordinator_to_node::decode(&header, &[], &exp),
-        Err(ProtocolError::SubsystemMismatch { .. })
+        Err(WireError::SubsystemMismatch { .. })
     ));
 }
 
@@ -328,7 +327,7 @@ fn response_round_trip_and_rejections() {
             },
             &data
         ),
-        ProtocolError::VersionMismatch {
+        WireError::VersionMismatch {
             ours: PROTOCOL_VERSION,
             theirs: 0
         }
@@ -341,18 +340,18 @@ fn response_round_trip_and_rejections() {
             },
             &data
         ),
-        ProtocolError::UnexpectedKind { kind: 1, .. }
+        WireError::UnexpectedKind { kind: 1, .. }
     ));
     assert_eq!(
         bad(H { nonce: 2, ..header }, &data),
-        ProtocolError::NonceMismatch {
+        WireError::NonceMismatch {
             expected: NONCE,
             got: 2
         }
     );
     assert_eq!(
         bad(H { round: 4, ..header }, &data),
-        ProtocolError::RoundMismatch {
+        WireError::RoundMismatch {
             expected: 3,
             got: 4
         }
@@ -365,7 +364,7 @@ fn response_round_trip_and_rejections() {
             },
             &data
         ),
-        ProtocolError::SubsystemMismatch {
+        WireError::SubsystemMismatch {
             expected: SubsystemId::Object,
             got: arm(7)
         }
@@ -378,11 +377,11 @@ fn response_round_trip_and_rejections() {
             },
             &data
         ),
-        ProtocolError::ShapeMismatch { .. }
+        WireError::ShapeMismatch { .. }
     ));
     assert_eq!(
         bad(header, &data[1..]),
-        ProtocolError::PayloadLength {
+        WireError::PayloadLength {
             expected: data.len(),
             got: data.len() - 1
         }
@@ -395,7 +394,7 @@ fn response_round_trip_and_rejections() {
             },
             &data
         ),
-        ProtocolError::UnknownStatus { code: 0 }
+        WireError::UnknownStatus { code: 0 }
     );
     for s in [
         SolveStatus::Converged,
@@ -447,7 +446,7 @@ fn control_decoders_reject_bad_input() {
     let err = ControlToNode::decode(&other).unwrap_err();
     assert_eq!(
         err,
-        ProtocolError::VersionMismatch {
+        WireError::VersionMismatch {
             ours: PROTOCOL_VERSION,
             theirs: PROTOCOL_VERSION + 1
         }
@@ -458,28 +457,28 @@ fn control_decoders_reject_bad_input() {
     // Truncated, trailing, empty, unknown variant.
     assert!(matches!(
         ControlToNode::decode(&bytes[..bytes.len() - 1]),
-        Err(ProtocolError::Decode(_))
+        Err(WireError::Decode(_))
     ));
     let mut trailing = bytes.clone();
     trailing.push(0);
     assert!(matches!(
         ControlToNode::decode(&trailing),
-        Err(ProtocolError::Decode(_))
+        Err(WireError::Decode(_))
     ));
     assert!(matches!(
         ControlToNode::decode(&[]),
-        Err(ProtocolError::Decode(_))
+        Err(WireError::Decode(_))
     ));
     assert!(matches!(
         ControlToCoordinator::decode(&[PROTOCOL_VERSION as u8, 9]),
-        Err(ProtocolError::Decode(_))
+        Err(WireError::Decode(_))
     ));
     // A length prefix far beyond the data must not allocate or panic.
     let mut huge = vec![PROTOCOL_VERSION as u8, 1, 0xfd];
     huge.extend_from_slice(&u64::MAX.to_le_bytes());
     assert!(matches!(
         ControlToNode::decode(&huge),
-        Err(ProtocolError::Decode(_))
+        Err(WireError::Decode(_))
     ));
 }
 
@@ -494,7 +493,7 @@ fn registration_checks_version_and_channel() {
     let err = old.validate(arm(1)).unwrap_err();
     assert_eq!(
         err,
-        ProtocolError::VersionMismatch {
+        WireError::VersionMismatch {
             ours: PROTOCOL_VERSION,
             theirs: 0
         }
@@ -505,7 +504,7 @@ fn registration_checks_version_and_channel() {
     assert!(err.to_string().contains("sent version 0"));
     assert_eq!(
         ok.validate(arm(2)).unwrap_err(),
-        ProtocolError::RegistrationMismatch {
+        WireError::RegistrationMismatch {
             channel: arm(2),
             claimed: arm(1)
         }

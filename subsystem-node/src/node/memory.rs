@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use protocol::ipc::NodeEvent;
 use protocol::{
-    ControlToNode, MessageKind, Prediction, PredictionHeader, ProtocolError, ResponseHeader, Setup,
-    Shape, Shutdown, SolveSummary, SubsystemId, ToNode,
+    ControlToNode, LinkError, MessageKind, Prediction, PredictionHeader, ProtocolError,
+    ResponseHeader, Setup, Shape, Shutdown, SolveSummary, SubsystemId, ToNode, WireError,
 };
 
 use super::codec;
@@ -75,7 +75,7 @@ pub fn pair(subsystem: SubsystemId) -> (MemoryLink, CoordinatorEnd) {
 
 /// The other end is gone.
 fn closed() -> ProtocolError {
-    ProtocolError::Decode("in-memory link closed".into())
+    LinkError::Closed("the in-memory link's other end dropped".into()).into()
 }
 
 impl Link for MemoryLink {
@@ -104,10 +104,11 @@ impl Link for MemoryLink {
         if let NodeEvent::Control(ControlToNode::Setup(setup)) = &event {
             // The same rule as the iceoryx2 link: a Setup for another subsystem is an error.
             if setup.subsystem != self.subsystem {
-                return Err(ProtocolError::SubsystemMismatch {
+                return Err(WireError::SubsystemMismatch {
                     expected: self.subsystem,
                     got: setup.subsystem,
-                });
+                }
+                .into());
             }
             self.nonce = Some(setup.nonce);
         }

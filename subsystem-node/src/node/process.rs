@@ -13,8 +13,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use protocol::ipc::{remove_run_leftovers, NodeEvent, NodeLink, NodeOptions, ReceivedPrediction};
-use protocol::{PredictionHeader, ProtocolError, RunId, Shape, SolveSummary, SubsystemId};
-use tracing::{info, warn};
+use protocol::{
+    LinkError, PredictionHeader, ProtocolError, RunId, Shape, SolveSummary, SubsystemId,
+};
+use tracing::{debug, info, warn};
 
 use super::server::{End, Link, Server};
 use crate::app::seconds;
@@ -111,7 +113,7 @@ pub fn run_with<L: Link>(args: &NodeArgs, wrap: impl FnOnce(NodeLink) -> Result<
     let wait = seconds("wait-seconds", args.wait_seconds)?;
     let idle = seconds("idle-seconds", args.idle_seconds)?;
     let (run, id) = (&args.run, args.subsystem);
-    info!(run = %run, subsystem = %id, incarnation = args.incarnation, "waiting for the coordinator's services");
+    debug!(run = %run, subsystem = %id, incarnation = args.incarnation, "node starting");
     let options = NodeOptions {
         open_timeout: wait,
         ..NodeOptions::default()
@@ -123,6 +125,10 @@ pub fn run_with<L: Link>(args: &NodeArgs, wrap: impl FnOnce(NodeLink) -> Result<
         Err(e) => {
             // Opening created the run's management segment: the last process out removes it.
             remove_if_last(run);
+            if matches!(e, ProtocolError::Link(LinkError::Interrupted)) {
+                info!(subsystem = %id, "termination requested by signal while waiting for the coordinator");
+                return Ok(());
+            }
             return Err(e).with_context(|| {
                 format!(
                     "{id} cannot join run {run} (is its coordinator up, and does its scenario have {id}?)"
@@ -148,7 +154,7 @@ pub fn run_with<L: Link>(args: &NodeArgs, wrap: impl FnOnce(NodeLink) -> Result<
 /// Removes the run's shared memory unless another process of the run is alive.
 fn remove_if_last(run: &RunId) {
     match remove_run_leftovers(run) {
-        Ok(_) | Err(ProtocolError::RunStillAlive { .. }) => {}
+        Ok(_) | Err(LinkError::RunStillAlive { .. }) => {}
         Err(e) => warn!(run = %run, error = %e, "could not remove the run's leftovers"),
     }
 }

@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use protocol::ipc::NodeEvent;
 use protocol::{
     ControlToNode, Expected, PredictionHeader, ProtocolError, RoundRule, Setup, Shape,
-    SolveSummary, SubsystemId, ToNode,
+    SolveSummary, SubsystemId, ToNode, WireError,
 };
 use tracing::{debug, info, warn};
 
@@ -253,15 +253,15 @@ impl<L: Link> Server<L> {
                             "shutdown on the prediction channel at round {round}"
                         )))
                     }
-                    Err(ProtocolError::RoundMismatch { got, .. }) => {
+                    Err(WireError::RoundMismatch { got, .. }) => {
                         debug!(subsystem = %id, got, next_round, "stale prediction dropped");
                         continue;
                     }
-                    Err(e @ ProtocolError::NonceMismatch { .. }) => {
+                    Err(e @ WireError::NonceMismatch { .. }) => {
                         warn!(subsystem = %id, error = %e, "prediction of another session dropped");
                         continue;
                     }
-                    Err(e) => return Err(link_error("invalid prediction")(e)),
+                    Err(e) => return Err(link_error("invalid prediction")(e.into())),
                 };
             let round = prediction.round;
             let stage = Stage {
