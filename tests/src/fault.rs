@@ -16,6 +16,7 @@
 //! |---|---|
 //! | `crash-after-register` | aborts (no cleanup, like SIGKILL) right after registering |
 //! | `crash-in-setup` | aborts on receiving `Setup`, before it answers `Ready` |
+//! | `pause-in-setup:MS` | sleeps `MS` milliseconds on receiving `Setup`, before it sets up |
 //! | `crash-at-round:K` | aborts on receiving the predictions of round `K` (or later) |
 //! | `hang-at-round:K` | from round `K` on answers nothing and ignores `Shutdown` (alive but stuck; gives up after 60 s) |
 //! | `ignore-sigterm` | logs SIGINT/SIGTERM and carries on |
@@ -68,6 +69,8 @@ pub struct Faults {
     pub crash_after_register: bool,
     /// Abort on `Setup`.
     pub crash_in_setup: bool,
+    /// Sleep this long on `Setup` (a window in which the coordinator can be killed).
+    pub pause_in_setup: Option<Duration>,
     /// Carry on after SIGINT/SIGTERM.
     pub ignore_sigterm: bool,
     /// Forge an answer with another nonce before every answer.
@@ -111,6 +114,11 @@ impl Faults {
             match name {
                 "crash-after-register" => faults.crash_after_register = true,
                 "crash-in-setup" => faults.crash_in_setup = true,
+                "pause-in-setup" => {
+                    let ms = round
+                        .with_context(|| format!("{VAR}: {name} needs milliseconds: {name}:MS"))?;
+                    faults.pause_in_setup = Some(Duration::from_millis(ms));
+                }
                 "ignore-sigterm" => faults.ignore_sigterm = true,
                 "wrong-nonce" => faults.wrong_nonce = true,
                 "crash-at-round" => faults.at.push(timed(Fault::Crash)?),
@@ -130,6 +138,7 @@ impl Faults {
     pub fn any(&self) -> bool {
         self.crash_after_register
             || self.crash_in_setup
+            || self.pause_in_setup.is_some()
             || self.ignore_sigterm
             || self.wrong_nonce
             || !self.at.is_empty()
@@ -277,6 +286,12 @@ impl Link for FaultyLink {
             match &event {
                 Some(NodeEvent::Control(ControlToNode::Setup(_))) if self.faults.crash_in_setup => {
                     crash(id, "during setup")
+                }
+                Some(NodeEvent::Control(ControlToNode::Setup(_))) => {
+                    if let Some(pause) = self.faults.pause_in_setup {
+                        warn!(subsystem = %id, ms = pause.as_millis(), "fault injection: pausing in setup");
+                        std::thread::sleep(pause);
+                    }
                 }
                 Some(NodeEvent::Prediction(p)) => match self.faults.at(p.header().round) {
                     Some(Fault::Crash) => crash(id, &format!("at round {}", p.header().round)),

@@ -139,18 +139,7 @@ fn ctrl_c_stops_every_process_of_a_run_and_exits_130() {
     let output = fx.proc(i).output();
     let run = logged_run(&output).expect("launch logs its run id");
     fx.track_run(&run);
-    let pids: Vec<u32> = output
-        .lines()
-        .filter(|l| l.contains("spawned process="))
-        .filter_map(|l| {
-            l.split("pid=")
-                .nth(1)?
-                .split_whitespace()
-                .next()?
-                .parse()
-                .ok()
-        })
-        .collect();
+    let pids = util::spawned_pids(&output);
     assert_eq!(pids.len(), 10, "coordinator and 9 nodes:\n{output}");
     let launch_pid = fx.proc(i).pid();
     let interrupted = Instant::now();

@@ -456,6 +456,23 @@ pub fn logged_run(output: &str) -> Option<RunId> {
     RunId::new(&id).ok()
 }
 
+/// Every pid `launch` logged for its children (`spawned process="NAME" pid=N`, at
+/// `RUST_LOG=launch=debug`).
+pub fn spawned_pids(output: &str) -> Vec<u32> {
+    output
+        .lines()
+        .filter(|l| l.contains("spawned process="))
+        .filter_map(|l| {
+            l.split("pid=")
+                .nth(1)?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect()
+}
+
 /// Whether a test's prerequisite (a program such as Chromium, root, network namespaces)
 /// is `available`. Without it the test prints a loud `SKIPPED` line saying what is
 /// missing and `how_to_get` it, and the caller returns (the test passes); with
