@@ -12,7 +12,9 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use protocol::ipc::{live_nodes, remove_run_leftovers, CoordinatorLink, CoordinatorOptions};
+use protocol::ipc::{
+    live_nodes, remove_run_leftovers, CoordinatorLink, CoordinatorOptions, NodeSpec,
+};
 use protocol::{IpcKind, LinkError, ProtocolError, RunId};
 use subsystem_node::app::{load_scenario, prepare_output_dir, seconds};
 use subsystem_node::model::Problem;
@@ -116,32 +118,7 @@ pub fn run(args: &CoordinatorArgs) -> Result<ExitCode> {
             .max(CoordinatorOptions::default().control_max_bytes),
         ..CoordinatorOptions::default()
     };
-    claim_run(run)?;
-    // Services of a dead run with the same id may still be being removed (by this process's
-    // scan or a node's): retry for a short, bounded while as long as no coordinator lives.
-    let retry_until = Instant::now() + Duration::from_secs(3);
-    let link = loop {
-        match CoordinatorLink::create(run, &specs, &link_options) {
-            Ok(link) => break link,
-            Err(ProtocolError::Link(LinkError::Ipc {
-                kind: IpcKind::AlreadyExists,
-                ..
-            })) if Instant::now() < retry_until => {
-                std::thread::sleep(Duration::from_millis(50));
-                claim_run(run)?;
-            }
-            Err(e @ ProtocolError::Link(LinkError::Interrupted)) => {
-                return Err(e).with_context(|| format!("creating the services of run {run}"))
-            }
-            Err(e) => {
-                return Err(e).with_context(|| {
-                    format!(
-                        "cannot create the services of run {run} (is the run id already in use?)"
-                    )
-                })
-            }
-        }
-    };
+    let link = create_link(run, &specs, &link_options)?;
     let mut transport =
         Iceoryx2Transport::new(link, &problem, round).with_restarts(RestartPolicy {
             max_per_node: args.restarts,
@@ -256,6 +233,40 @@ pub fn run(args: &CoordinatorArgs) -> Result<ExitCode> {
     } else {
         ExitCode::from(crate::report::EXIT_NOT_CONVERGED)
     })
+}
+
+/// Creates the services of `run` once it is ours ([`claim_run`]). Services of a dead run
+/// with the same id may still be being removed (by this process's scan or a node's): a
+/// short, bounded retry while no coordinator of the run lives.
+fn create_link(
+    run: &RunId,
+    specs: &[NodeSpec],
+    options: &CoordinatorOptions,
+) -> Result<CoordinatorLink> {
+    claim_run(run)?;
+    let retry_until = Instant::now() + Duration::from_secs(3);
+    loop {
+        match CoordinatorLink::create(run, specs, options) {
+            Ok(link) => return Ok(link),
+            Err(ProtocolError::Link(LinkError::Ipc {
+                kind: IpcKind::AlreadyExists,
+                ..
+            })) if Instant::now() < retry_until => {
+                std::thread::sleep(Duration::from_millis(50));
+                claim_run(run)?;
+            }
+            Err(e @ ProtocolError::Link(LinkError::Interrupted)) => {
+                return Err(e).with_context(|| format!("creating the services of run {run}"))
+            }
+            Err(e) => {
+                return Err(e).with_context(|| {
+                    format!(
+                        "cannot create the services of run {run} (is the run id already in use?)"
+                    )
+                })
+            }
+        }
+    }
 }
 
 /// Makes sure `run` is ours: refuses it while a coordinator of the run is alive. Listing
