@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use coordinator::process::CoordinatorArgs;
+use subsystem_node::app::parse_args;
 
 /// The coordinator of an armada run: predicts the subsystems' interactions and prices
 /// and collects their answers over iceoryx2 shared memory until the prediction error
@@ -23,18 +24,8 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    // Usage errors exit 1 (2 is not used by the coordinator; 3 means "ran, did not
-    // converge").
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::FAILURE
-            } else {
-                ExitCode::SUCCESS
-            };
-        }
-    };
-    coordinator::process::main(&cli.coordinator)
+    match parse_args::<Cli>() {
+        Ok(cli) => coordinator::process::main(&cli.coordinator),
+        Err(code) => code,
+    }
 }

@@ -12,7 +12,7 @@ use coordinator::transport::InProcess;
 use coordinator::Error;
 use subsystem_node::local::default_options;
 use subsystem_node::model::Problem;
-use subsystem_node::scenario::{builtin, NoiseSpec, Scenario};
+use subsystem_node::scenario::{builtin, Scenario};
 use subsystem_node::solver::SolveStatus;
 
 fn scenario(name: &str) -> Scenario {
@@ -142,13 +142,9 @@ fn the_first_step_is_the_open_loop_optimum() {
 fn noise_and_mismatch_reach_both_loops_alike() {
     let mut s = scenario("dual-arm-push");
     s.plant.object_mass = 0.3;
-    s.plant.noise = NoiseSpec {
-        seed: 3,
-        arm_angles: 1e-3,
-        arm_velocities: 1e-2,
-        object_position: 5e-4,
-        object_velocity: 5e-3,
-    };
+    let noise = &mut s.plant.noise;
+    (noise.seed, noise.arm_angles, noise.arm_velocities) = (3, 1e-3, 1e-2);
+    (noise.object_position, noise.object_velocity) = (5e-4, 5e-3);
     s.validate().expect("valid");
     let o = options(3);
     let central = centralised(&s, &o);

@@ -9,6 +9,7 @@ use coordinator::coordination::{
 };
 use coordinator::report::RunResult;
 use coordinator::transport::{InProcess, Request, Transport};
+use subsystem_node::local::add_k_times;
 use subsystem_node::local::{
     default_options as local_options, LocalKind, LocalProblem, Response, Subsystem,
 };
@@ -52,7 +53,7 @@ fn agrees_with(
 ) -> coordinator::coordination::CoordinationResult {
     let (p, central) = setup(name);
     let kind = options.method.local_kind();
-    let mut t = InProcess::new(&p, kind, local_options(kind)).unwrap();
+    let mut t = in_process(&p, kind);
     let r = coordinate(&p, &mut t, &options).unwrap();
     assert_eq!(
         r.status,
@@ -152,6 +153,11 @@ fn in_few_iterations_to(
     );
 }
 
+/// The in-process transport over `kind` local problems with their default options.
+fn in_process(p: &Problem, kind: LocalKind) -> InProcess {
+    InProcess::new(p, kind, local_options(kind)).unwrap()
+}
+
 #[test]
 fn default_agrees_with_centralized_on_dual_arm() {
     let r = agrees_with_centralized("dual-arm", Method::default());
@@ -216,12 +222,7 @@ fn optimum_is_a_fixed_point_for_every_local_kind() {
         continuation: None,
         ..CoordinationOptions::default()
     };
-    let mut t = InProcess::new(
-        &p,
-        LocalKind::ObjectAware,
-        local_options(LocalKind::ObjectAware),
-    )
-    .unwrap();
+    let mut t = in_process(&p, LocalKind::ObjectAware);
     t.set_torques(&central.torques).unwrap();
     let r = coordinate_from(&p, &mut t, &options, &central.torques).unwrap();
     let first = &r.history[0];
@@ -253,16 +254,8 @@ fn optimum_is_a_fixed_point_for_every_local_kind() {
             .set_torques(&central.torques[a * two_n..(a + 1) * two_n])
             .unwrap();
         let k = p.arms[a].stiffness;
-        let beta_o: Vec<f64> = sw
-            .anchor_sensitivity()
-            .chunks_exact(2)
-            .flat_map(|s| {
-                [
-                    -(k[0][0] * s[0] + k[0][1] * s[1]),
-                    -(k[1][0] * s[0] + k[1][1] * s[1]),
-                ]
-            })
-            .collect();
+        let mut beta_o = vec![0.0; sw.anchor_sensitivity().len()];
+        add_k_times(&k, sw.anchor_sensitivity(), &mut beta_o, -1.0);
         let resp = local.respond(sw.object_positions(), &beta_o).unwrap();
         assert!(
             max_diff(&resp.torques, &central.torques[a * two_n..(a + 1) * two_n]) <= 1e-9,
@@ -289,12 +282,7 @@ fn paper_scheme_is_consistent_but_not_optimal() {
         method: named("paper").with_omega(1.0),
         ..CoordinationOptions::for_method(named("paper").with_omega(1.0))
     };
-    let mut t = InProcess::new(
-        &p_paper,
-        LocalKind::PriceOnly,
-        local_options(LocalKind::PriceOnly),
-    )
-    .unwrap();
+    let mut t = in_process(&p_paper, LocalKind::PriceOnly);
     let r = coordinate(&p_paper, &mut t, &options).unwrap();
     assert_eq!(r.status, CoordinationStatus::Converged, "{}", r.reason);
     assert!(r.history.iter().all(|h| h.nsse_beta.is_none()));
@@ -321,12 +309,7 @@ fn diverging_baseline_is_reported_as_diverged_without_nan() {
         continuation: None,
         ..CoordinationOptions::default()
     };
-    let mut t = InProcess::new(
-        &p,
-        LocalKind::ObjectAware,
-        local_options(LocalKind::ObjectAware),
-    )
-    .unwrap();
+    let mut t = in_process(&p, LocalKind::ObjectAware);
     let r = coordinate(&p, &mut t, &options).unwrap();
     assert!(
         matches!(
@@ -366,12 +349,7 @@ fn transposed_gradient_rules_descend_and_report_honestly() {
             max_iterations: 12,
             ..CoordinationOptions::for_method(method)
         };
-        let mut t = InProcess::new(
-            &p,
-            LocalKind::PriceOnly,
-            local_options(LocalKind::PriceOnly),
-        )
-        .unwrap();
+        let mut t = in_process(&p, LocalKind::PriceOnly);
         let r = coordinate(&p, &mut t, &options).unwrap();
         let first = r.history.first().unwrap().nsse_z;
         let last = r.history.last().unwrap().nsse_z;
@@ -403,14 +381,7 @@ fn start_by_exchanges_matches_the_coupled_start() {
             max_iterations: 1,
             ..CoordinationOptions::default()
         };
-        let fresh = || {
-            InProcess::new(
-                &p,
-                LocalKind::ObjectAware,
-                local_options(LocalKind::ObjectAware),
-            )
-            .unwrap()
-        };
+        let fresh = || in_process(&p, LocalKind::ObjectAware);
         let exchanged = coordinate(&p, &mut fresh(), &options).unwrap();
         let guess = coordinator::centralized::initial_guess(&p);
         let swept = coordinate_from(&p, &mut fresh(), &options, &guess).unwrap();
@@ -467,7 +438,7 @@ fn start_exchanges_that_do_not_settle_are_an_outcome() {
     let p = Problem::new(&builtin("dual-arm").unwrap());
     let options = CoordinationOptions::default();
     let kind = options.method.local_kind();
-    let mut t = Restless(InProcess::new(&p, kind, local_options(kind)).unwrap());
+    let mut t = Restless(in_process(&p, kind));
     let r = coordinate(&p, &mut t, &options).unwrap();
     assert_eq!(r.status, CoordinationStatus::StartUnsettled, "{}", r.reason);
     assert!(

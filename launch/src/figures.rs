@@ -92,13 +92,14 @@ pub struct FigureData<'a> {
 
 /// One figure, drawable on any backend.
 trait Figure {
-    fn name(&self) -> &'static str;
-    fn height(&self) -> u32;
+    /// The file name (without extension) and the height in pixels.
+    fn file(&self) -> (&'static str, u32);
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>;
 }
 
 fn render<F: Figure>(figure: &F, dir: &Path) -> Result<Vec<PathBuf>> {
-    let size = (WIDTH, figure.height());
+    let (name, height) = figure.file();
+    let size = (WIDTH, height);
     let mut svg_text = String::new();
     {
         let root = SVGBackend::with_string(&mut svg_text, size).into_drawing_area();
@@ -107,8 +108,8 @@ fn render<F: Figure>(figure: &F, dir: &Path) -> Result<Vec<PathBuf>> {
         root.present().map_err(drawing)?;
     }
     let svg_text = without_degenerate_polylines(&svg_text);
-    let svg = write_output(dir, &format!("{}.svg", figure.name()), &svg_text)?;
-    let png = dir.join(format!("{}.png", figure.name()));
+    let svg = write_output(dir, &format!("{name}.svg"), &svg_text)?;
+    let png = dir.join(format!("{name}.png"));
     let bytes =
         rasterise(&svg_text, size).with_context(|| format!("rendering {}", png.display()))?;
     std::fs::write(&png, bytes).with_context(|| format!("cannot write {}", png.display()))?;
@@ -231,6 +232,38 @@ fn tick_format(range: (f64, f64)) -> impl Fn(&f64) -> String {
     }
 }
 
+type Chart<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A chart over the time `0..t_end` and `y`, with the mesh of every figure: ticks that
+/// fit the range, a light grid, the y axis described by `y_desc`.
+fn time_chart<'a, DB: DrawingBackend + 'a>(
+    area: &'a DrawingArea<DB, Shift>,
+    t_end: f64,
+    y: (f64, f64),
+    y_area: u32,
+    y_desc: &str,
+) -> Result<Chart<'a, DB>> {
+    let mut chart = ChartBuilder::on(area)
+        .margin(10)
+        .x_label_area_size(45)
+        .y_label_area_size(y_area)
+        .build_cartesian_2d(0.0..t_end, y.0..y.1)
+        .map_err(drawing)?;
+    let y_format = tick_format(y);
+    chart
+        .configure_mesh()
+        .y_label_formatter(&y_format)
+        .light_line_style(WHITE.mix(0.0))
+        .bold_line_style(BLACK.mix(0.08))
+        .x_desc("time t (s)")
+        .y_desc(y_desc)
+        .label_style((FONT, 15))
+        .axis_desc_style((FONT, 17))
+        .draw()
+        .map_err(drawing)?;
+    Ok(chart)
+}
+
 /// Legend labels of the arms: an arm whose curves equal an earlier arm's (the mirrored
 /// arms of `dual-arm` share their joint angles) says so, since its line hides the other.
 fn arm_labels(arms: &[Vec<[f64; 2]>]) -> Vec<String> {
@@ -261,7 +294,7 @@ fn dashed_style(c: RGBColor) -> ShapeStyle {
 
 /// Draws a legend for the arms (or only for the styles) and the two line styles.
 fn style_legend<'a, DB: DrawingBackend + 'a>(
-    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    chart: &mut Chart<'a, DB>,
     arm_labels: &[String],
     with_centralized: bool,
     solution_label: &str,
@@ -276,6 +309,16 @@ fn style_legend<'a, DB: DrawingBackend + 'a>(
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 20, y + 5)], c.filled()));
         }
     }
+    line_styles_legend(chart, with_centralized, solution_label)
+}
+
+/// Draws the legend of the two line styles (this solution solid, the centralised one
+/// dashed) with the series labels already on the chart.
+fn line_styles_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut Chart<'a, DB>,
+    with_centralized: bool,
+    solution_label: &str,
+) -> Result<()> {
     let grey = RGBColor(60, 60, 60);
     chart
         .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
@@ -321,12 +364,8 @@ struct TimePanels<'a> {
 }
 
 impl Figure for TimePanels<'_> {
-    fn name(&self) -> &'static str {
-        self.name
-    }
-
-    fn height(&self) -> u32 {
-        760
+    fn file(&self) -> (&'static str, u32) {
+        (self.name, 760)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
@@ -352,29 +391,8 @@ impl Figure for TimePanels<'_> {
                 0.0
             };
             let (lo, hi) = padded(all, headroom);
-            let mut chart = ChartBuilder::on(panel)
-                .margin(10)
-                .x_label_area_size(45)
-                .y_label_area_size(70)
-                .build_cartesian_2d(0.0..t_end, lo..hi)
-                .map_err(drawing)?;
-            let y_format = tick_format((lo, hi));
-            chart
-                .configure_mesh()
-                .y_label_formatter(&y_format)
-                .light_line_style(WHITE.mix(0.0))
-                .bold_line_style(BLACK.mix(0.08))
-                .x_desc("time t (s)")
-                .y_desc(format!(
-                    "{}{} ({})",
-                    self.symbol,
-                    ["₁", "₂"][joint],
-                    self.unit
-                ))
-                .label_style((FONT, 15))
-                .axis_desc_style((FONT, 17))
-                .draw()
-                .map_err(drawing)?;
+            let y_desc = format!("{}{} ({})", self.symbol, ["₁", "₂"][joint], self.unit);
+            let mut chart = time_chart(panel, t_end, (lo, hi), 70, &y_desc)?;
             for (a, arm) in mine.iter().enumerate() {
                 chart
                     .draw_series(LineSeries::new(
@@ -414,12 +432,8 @@ struct Convergence<'a> {
 }
 
 impl Figure for Convergence<'_> {
-    fn name(&self) -> &'static str {
-        "convergence"
-    }
-
-    fn height(&self) -> u32 {
-        520
+    fn file(&self) -> (&'static str, u32) {
+        ("convergence", 520)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
@@ -537,12 +551,8 @@ struct Load<'a> {
 }
 
 impl Figure for Load<'_> {
-    fn name(&self) -> &'static str {
-        "load"
-    }
-
-    fn height(&self) -> u32 {
-        860
+    fn file(&self) -> (&'static str, u32) {
+        ("load", 860)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()> {
@@ -679,7 +689,18 @@ impl Figure for Load<'_> {
             .draw()
             .map_err(drawing)?;
 
-        // The force error.
+        self.force_error(&bottom, &sols)
+    }
+}
+
+impl Load<'_> {
+    /// The force error over time, of this solution and the centralised one.
+    fn force_error<DB: DrawingBackend>(
+        &self,
+        bottom: &DrawingArea<DB, Shift>,
+        sols: &[&Trajectory],
+    ) -> Result<()> {
+        let d = self.data;
         let times = &d.solution.times;
         let t_end = times.last().copied().unwrap_or(1.0).max(1e-9);
         let (f0, f1) = padded(
@@ -687,24 +708,8 @@ impl Figure for Load<'_> {
                 .flat_map(|t| t.force_error.iter().flatten().copied()),
             0.45,
         );
-        let mut chart = ChartBuilder::on(&bottom)
-            .margin(10)
-            .x_label_area_size(45)
-            .y_label_area_size(80)
-            .build_cartesian_2d(0.0..t_end, f0..f1)
-            .map_err(drawing)?;
-        let y_format = tick_format((f0, f1));
-        chart
-            .configure_mesh()
-            .y_label_formatter(&y_format)
-            .light_line_style(WHITE.mix(0.0))
-            .bold_line_style(BLACK.mix(0.08))
-            .x_desc("time t (s)")
-            .y_desc("force error f_ext − f_m (N)")
-            .label_style((FONT, 15))
-            .axis_desc_style((FONT, 17))
-            .draw()
-            .map_err(drawing)?;
+        let y_desc = "force error f_ext − f_m (N)";
+        let mut chart = time_chart(bottom, t_end, (f0, f1), 80, y_desc)?;
         for (k, name) in ["x", "y"].into_iter().enumerate() {
             let c = colour(k + 2);
             let f = &d.solution.force_error;
@@ -731,30 +736,7 @@ impl Figure for Load<'_> {
                     .map_err(drawing)?;
             }
         }
-        let grey = RGBColor(60, 60, 60);
-        chart
-            .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
-            .map_err(drawing)?
-            .label(solution_label(d))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], solid_style(grey)));
-        if d.centralized.is_some() {
-            chart
-                .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())
-                .map_err(drawing)?
-                .label("centralised (dashed)")
-                .legend(move |(x, y)| {
-                    DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, dashed_style(grey))
-                });
-        }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 15))
-            .draw()
-            .map_err(drawing)?;
-        Ok(())
+        line_styles_legend(&mut chart, d.centralized.is_some(), solution_label(d))
     }
 }
 

@@ -149,11 +149,10 @@ fn pipe_reader(
 }
 
 fn spawn(name: &str, mut command: Command, index: usize, tx: &Sender<Event>) -> Result<Proc> {
-    command
+    let mut child = command
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    let mut child = command
+        .stderr(Stdio::piped())
         .spawn()
         .with_context(|| format!("cannot start {name}"))?;
     let mut readers = Vec::new();

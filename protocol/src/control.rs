@@ -31,12 +31,7 @@ pub(crate) fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, WireError> 
     }
     let (theirs, used): (u32, usize) = bincode::serde::decode_from_slice(bytes, config())
         .map_err(|e| WireError::Decode(format!("protocol version: {e}")))?;
-    if theirs != PROTOCOL_VERSION {
-        return Err(WireError::VersionMismatch {
-            ours: PROTOCOL_VERSION,
-            theirs,
-        });
-    }
+    crate::check_version(theirs)?;
     let body = &bytes[used..];
     let (message, read): (T, usize) = bincode::serde::decode_from_slice(body, config())
         .map_err(|e| WireError::Decode(e.to_string()))?;

@@ -4,8 +4,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    check_common, check_len, control, Expected, MessageKind, Shape, SubsystemId, WireError,
-    PROTOCOL_VERSION,
+    check_common, check_len, check_version, control, stamp, Expected, MessageKind, Shape,
+    SubsystemId, WireError, PROTOCOL_VERSION,
 };
 
 /// User header of the prediction service; the payload is `[f64]` in the crate's layout.
@@ -173,12 +173,7 @@ pub fn decode<'a>(
 ) -> Result<ToNode<'a>, WireError> {
     let kind = MessageKind::from_code(header.kind);
     // Version first: a peer of another version may use other kind codes.
-    if header.protocol_version != PROTOCOL_VERSION {
-        return Err(WireError::VersionMismatch {
-            ours: PROTOCOL_VERSION,
-            theirs: header.protocol_version,
-        });
-    }
+    check_version(header.protocol_version)?;
     let is_predict = match kind {
         Some(MessageKind::Predict)
         | Some(MessageKind::Tangent)
@@ -193,16 +188,7 @@ pub fn decode<'a>(
         }
     };
     let shape = Shape::new(header.n_sequences, header.samples);
-    check_common(
-        header.protocol_version,
-        header.nonce,
-        header.round,
-        header.subsystem,
-        shape,
-        payload.len(),
-        expected,
-        is_predict,
-    )?;
+    check_common(stamp!(header), payload.len(), expected, is_predict)?;
     let subsystem = SubsystemId::from_code(header.subsystem);
     if is_predict && !(header.proximal_weight.is_finite() && header.proximal_weight >= 0.0) {
         return Err(WireError::InvalidProximalWeight {

@@ -24,7 +24,8 @@ pub use coordinator_to_node::{
 pub use error::{IpcKind, LinkError, ProtocolError, WireError};
 pub use naming::{run_config, service_name, Channel, RunId, SubsystemId};
 pub use node_to_coordinator::{
-    ControlToCoordinator, Ready, Register, Response, ResponseHeader, SolveStatus, SolveSummary,
+    Answer, ControlToCoordinator, Ready, Register, Response, ResponseHeader, SolveStatus,
+    SolveSummary,
 };
 
 /// Version of this protocol; bump on any change of a header, a control message, a name
@@ -145,22 +146,54 @@ pub struct Expected {
 
 /// Checks the header fields common to both directions, in a fixed order: version, nonce,
 /// subsystem, round, shape, payload length.
+/// `Err(VersionMismatch)` unless `theirs` is [`PROTOCOL_VERSION`].
+pub(crate) fn check_version(theirs: u32) -> Result<(), WireError> {
+    if theirs != PROTOCOL_VERSION {
+        return Err(WireError::VersionMismatch {
+            ours: PROTOCOL_VERSION,
+            theirs,
+        });
+    }
+    Ok(())
+}
+
+/// The fields every hot-path header carries, as [`check_common`] reads them.
+pub(crate) struct Stamp {
+    pub protocol_version: u32,
+    pub nonce: u64,
+    pub round: u64,
+    pub subsystem: u32,
+    pub shape: Shape,
+}
+
+/// The [`Stamp`] of a hot-path header (both have the same field names).
+macro_rules! stamp {
+    ($header:expr) => {
+        $crate::Stamp {
+            protocol_version: $header.protocol_version,
+            nonce: $header.nonce,
+            round: $header.round,
+            subsystem: $header.subsystem,
+            shape: $crate::Shape::new($header.n_sequences, $header.samples),
+        }
+    };
+}
+pub(crate) use stamp;
+
 pub(crate) fn check_common(
-    protocol_version: u32,
-    nonce: u64,
-    round: u64,
-    subsystem: u32,
-    shape: Shape,
+    stamp: Stamp,
     payload_len: usize,
     expected: &Expected,
     check_shape: bool,
 ) -> Result<(), WireError> {
-    if protocol_version != PROTOCOL_VERSION {
-        return Err(WireError::VersionMismatch {
-            ours: PROTOCOL_VERSION,
-            theirs: protocol_version,
-        });
-    }
+    let Stamp {
+        protocol_version,
+        nonce,
+        round,
+        subsystem,
+        shape,
+    } = stamp;
+    check_version(protocol_version)?;
     if nonce != expected.nonce {
         return Err(WireError::NonceMismatch {
             expected: expected.nonce,

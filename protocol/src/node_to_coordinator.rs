@@ -4,8 +4,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    check_common, check_len, control, Expected, MessageKind, Shape, SubsystemId, WireError,
-    PROTOCOL_VERSION,
+    check_common, check_len, check_version, control, stamp, Expected, MessageKind, Shape,
+    SubsystemId, WireError, PROTOCOL_VERSION,
 };
 
 /// User header of the response service; the payload is `[f64]` in the crate's layout.
@@ -118,6 +118,34 @@ pub struct Response<'a> {
     pub data: &'a [f64],
 }
 
+/// What a node answers for one round, before the link adds the session nonce and the
+/// sender: a [`Response`] without them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Answer<'a> {
+    /// Round answered.
+    pub round: u64,
+    /// Shape of `data`.
+    pub shape: Shape,
+    /// Solve report.
+    pub summary: SolveSummary,
+    /// `2 * n_sequences * samples` values.
+    pub data: &'a [f64],
+}
+
+impl<'a> Answer<'a> {
+    /// The response of `subsystem` in the session `nonce`.
+    pub fn response(self, nonce: u64, subsystem: SubsystemId) -> Response<'a> {
+        Response {
+            nonce,
+            round: self.round,
+            subsystem,
+            shape: self.shape,
+            summary: self.summary,
+            data: self.data,
+        }
+    }
+}
+
 impl<'a> Response<'a> {
     /// The header to send with `data`; `Err(PayloadLength)` if `data` does not have the
     /// length its shape promises.
@@ -150,12 +178,7 @@ pub fn decode<'a>(
     payload: &'a [f64],
     expected: &Expected,
 ) -> Result<Response<'a>, WireError> {
-    if header.protocol_version != PROTOCOL_VERSION {
-        return Err(WireError::VersionMismatch {
-            ours: PROTOCOL_VERSION,
-            theirs: header.protocol_version,
-        });
-    }
+    check_version(header.protocol_version)?;
     if MessageKind::from_code(header.kind) != Some(MessageKind::Response) {
         return Err(WireError::UnexpectedKind {
             kind: header.kind,
@@ -163,16 +186,7 @@ pub fn decode<'a>(
         });
     }
     let shape = Shape::new(header.n_sequences, header.samples);
-    check_common(
-        header.protocol_version,
-        header.nonce,
-        header.round,
-        header.subsystem,
-        shape,
-        payload.len(),
-        expected,
-        true,
-    )?;
+    check_common(stamp!(header), payload.len(), expected, true)?;
     Ok(Response {
         nonce: header.nonce,
         round: header.round,
@@ -214,12 +228,7 @@ impl Register {
 
     /// The coordinator's check at registration: same protocol version, right channel.
     pub fn validate(&self, channel: SubsystemId) -> Result<(), WireError> {
-        if self.protocol_version != PROTOCOL_VERSION {
-            return Err(WireError::VersionMismatch {
-                ours: PROTOCOL_VERSION,
-                theirs: self.protocol_version,
-            });
-        }
+        check_version(self.protocol_version)?;
         if self.subsystem != channel {
             return Err(WireError::RegistrationMismatch {
                 channel,

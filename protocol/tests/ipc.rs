@@ -9,8 +9,8 @@ use protocol::ipc::{
     NodeOptions, NodeSpec, RoundOutcome,
 };
 use protocol::{
-    ControlToNode, LinkError, PredictionKind, ProtocolError, RoundRule, RunId, Shape, SolveStatus,
-    SolveSummary, SubsystemId, ToNode,
+    Answer, ControlToNode, LinkError, PredictionKind, ProtocolError, RoundRule, RunId, Shape,
+    SolveStatus, SolveSummary, SubsystemId, ToNode,
 };
 
 const WAIT: Duration = Duration::from_secs(10);
@@ -85,7 +85,12 @@ fn node_main(run: RunId, subsystem: SubsystemId) -> Result<u64, ProtocolError> {
                     cpu_seconds: 5e-4,
                     min_curvature: None,
                 };
-                link.send_response(round, spec.response, summary, &out)?;
+                link.send_response(Answer {
+                    round,
+                    shape: spec.response,
+                    summary,
+                    data: &out,
+                })?;
                 answered += 1;
                 next_round = round + 1;
             }
@@ -327,7 +332,13 @@ fn stale_responses_are_dropped_and_waiting_does_not_spin() {
         min_curvature: None,
     };
     let data = vec![0.0; s.response.payload_len().unwrap()];
-    node.send_response(0, s.response, summary, &data).unwrap(); // stale for round 1
+    let stale = Answer {
+        round: 0,
+        shape: s.response,
+        summary,
+        data: &data,
+    };
+    node.send_response(stale).unwrap(); // stale for round 1
 
     let cpu = thread_cpu();
     let started = Instant::now();

@@ -77,3 +77,17 @@ pub fn prepare_output_dir(dir: &Path) -> Result<()> {
     let _ = std::fs::remove_file(&probe);
     Ok(())
 }
+
+/// The command line of a thin binary, or the exit code after clap printed why not:
+/// 0 for `--help` and `--version`, 1 for a usage error (2 is not used by the binaries; 3
+/// means "ran, did not converge").
+pub fn parse_args<P: clap::Parser>() -> std::result::Result<P, std::process::ExitCode> {
+    P::try_parse().map_err(|e| {
+        let _ = e.print();
+        if e.use_stderr() {
+            std::process::ExitCode::FAILURE
+        } else {
+            std::process::ExitCode::SUCCESS
+        }
+    })
+}

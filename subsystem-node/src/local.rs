@@ -75,6 +75,16 @@ pub struct Response {
     pub report: SolveReport,
 }
 
+/// Adds `sign K v_n` to `out_n` for every two-vector `v_n` of `v`: the spring forces of
+/// the displacements `v`, or (with `sign = -1` and the object's anchor sensitivities as
+/// `v`) the price a price-only arm sees from the object.
+pub fn add_k_times(k: &[[f64; 2]; 2], v: &[f64], out: &mut [f64], sign: f64) {
+    for (o, z) in out.chunks_exact_mut(2).zip(v.chunks_exact(2)) {
+        o[0] += sign * (k[0][0] * z[0] + k[0][1] * z[1]);
+        o[1] += sign * (k[1][0] * z[0] + k[1][1] * z[1]);
+    }
+}
+
 /// The 2x2 matrix sum of the stiffnesses of every arm but `skip`.
 pub fn stiffness_without(problem: &Problem, skip: Option<usize>) -> [[f64; 2]; 2] {
     let mut k = [[0.0; 2]; 2];

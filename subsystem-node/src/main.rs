@@ -5,6 +5,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+use subsystem_node::app::parse_args;
 use subsystem_node::node::NodeArgs;
 
 /// One subsystem of an armada run: solves its local problem each round for the
@@ -22,17 +23,8 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    // Usage errors exit 1, like every other error of the node.
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::FAILURE
-            } else {
-                ExitCode::SUCCESS
-            };
-        }
-    };
-    subsystem_node::node::process::main(&cli.node)
+    match parse_args::<Cli>() {
+        Ok(cli) => subsystem_node::node::process::main(&cli.node),
+        Err(code) => code,
+    }
 }

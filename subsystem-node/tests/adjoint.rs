@@ -61,6 +61,48 @@ fn random_seq(problem: &Problem, rng: &mut Rng, centre: [f64; 2], amp: f64) -> V
         .collect()
 }
 
+/// The problem of the cluster of `arms` (with the object or not).
+fn cluster_ocp(p: &Problem, arms: Vec<usize>, object: bool) -> Ocp {
+    Ocp::new(p, Cluster { arms, object })
+}
+
+/// The cost of a fresh `cluster` problem at `tau` as a function of the exogenous input
+/// that `set` replaces in `exo`.
+fn input_cost<'a>(
+    p: &'a Problem,
+    cluster: Cluster,
+    tau: &'a [f64],
+    exo: &'a Exogenous,
+    set: fn(&mut Exogenous, &[f64]),
+) -> impl FnMut(&[f64]) -> f64 + 'a {
+    let mut local = Ocp::new(p, cluster);
+    move |z: &[f64]| {
+        let mut e = exo.clone();
+        set(&mut e, z);
+        local.exogenous = e;
+        local.cost(tau).total()
+    }
+}
+
+/// Checks a local arm's sweep against the coupled model's `(positions, gradient,
+/// price)` of that arm.
+fn assert_arm_matches(ocp: &Ocp, coupled: (&[f64], &[f64], &[f64]), what: &str) {
+    let (positions, gradient, price) = coupled;
+    let sweep = ocp.sweep();
+    assert!(
+        rel_err(sweep.arm_positions(0), positions, 1.0) <= 1e-12,
+        "{what} positions"
+    );
+    assert!(
+        rel_err(sweep.gradient(), gradient, 1e-12) <= 1e-10,
+        "{what} gradient"
+    );
+    assert!(
+        rel_err(sweep.input_sensitivity(0), price, 1e-12) <= 1e-10,
+        "{what} price"
+    );
+}
+
 fn coupled_gradient_matches_fd(name: &str, seed: u64) {
     let p = problem(name);
     let mut rng = Rng(seed);
@@ -69,15 +111,8 @@ fn coupled_gradient_matches_fd(name: &str, seed: u64) {
     ocp.gradient(&tau);
     let g = ocp.sweep().gradient().to_vec();
     let mut f = |t: &[f64]| ocp.cost(t).total();
-    check_fd(
-        &format!("{name} dJ/dtau"),
-        &g,
-        &tau,
-        &mut f,
-        1e-6,
-        60,
-        &mut rng,
-    );
+    let what = format!("{name} dJ/dtau");
+    check_fd(&what, &g, &tau, &mut f, 1e-6, 60, &mut rng);
 }
 
 #[test]
@@ -103,13 +138,7 @@ fn arm_alone_gradient_and_price_match_fd() {
         let arm = rng.index(p.arm_count());
         let tau_all = torques(&p, &mut rng, 0.5);
         let tau = tau_all[arm * 2 * p.intervals..(arm + 1) * 2 * p.intervals].to_vec();
-        let mut ocp = Ocp::new(
-            &p,
-            Cluster {
-                arms: vec![arm],
-                object: false,
-            },
-        );
+        let mut ocp = cluster_ocp(&p, vec![arm], false);
         let exo = Exogenous {
             position: random_seq(&p, &mut rng, p.object.r0, 0.02),
             arm_price: random_seq(&p, &mut rng, [0.0, 0.0], 1.0),
@@ -121,38 +150,15 @@ fn arm_alone_gradient_and_price_match_fd() {
         let g = ocp.sweep().gradient().to_vec();
         let dz = ocp.sweep().input_sensitivity(0).to_vec();
         let mut f = |t: &[f64]| ocp.cost(t).total();
-        check_fd(
-            &format!("{name} arm {arm} dL/dtau"),
-            &g,
-            &tau,
-            &mut f,
-            1e-6,
-            100,
-            &mut rng,
-        );
-        let mut local = Ocp::new(
-            &p,
-            Cluster {
-                arms: vec![arm],
-                object: false,
-            },
-        );
-        let mut f = |z: &[f64]| {
-            local.exogenous = Exogenous {
-                position: z.to_vec(),
-                ..exo.clone()
-            };
-            local.cost(&tau).total()
+        let what = format!("{name} arm {arm} dL/dtau");
+        check_fd(&what, &g, &tau, &mut f, 1e-6, 100, &mut rng);
+        let cluster = Cluster {
+            arms: vec![arm],
+            object: false,
         };
-        check_fd(
-            &format!("{name} arm {arm} dL/dz"),
-            &dz,
-            &exo.position,
-            &mut f,
-            1e-7,
-            80,
-            &mut rng,
-        );
+        let mut f = input_cost(&p, cluster, &tau, &exo, |e, z| e.position = z.to_vec());
+        let what = format!("{name} arm {arm} dL/dz");
+        check_fd(&what, &dz, &exo.position, &mut f, 1e-7, 80, &mut rng);
         // Sample 4Nf carries no dynamics: its sensitivity is zero.
         let last = dz.len() - 2;
         assert_eq!(&dz[last..], &[0.0, 0.0]);
@@ -163,13 +169,7 @@ fn arm_alone_gradient_and_price_match_fd() {
 fn object_alone_price_matches_fd() {
     let p = problem("ring-4");
     let mut rng = Rng(21);
-    let mut ocp = Ocp::new(
-        &p,
-        Cluster {
-            arms: vec![],
-            object: true,
-        },
-    );
+    let mut ocp = cluster_ocp(&p, vec![], true);
     let total = 400.0 * p.object.r0[0];
     let exo = Exogenous {
         force: random_seq(&p, &mut rng, [total, p.object.mass * 9.81], 2.0),
@@ -180,20 +180,11 @@ fn object_alone_price_matches_fd() {
     ocp.check(&[]).unwrap();
     ocp.gradient(&[]);
     let da = ocp.sweep().anchor_sensitivity().to_vec();
-    let mut local = Ocp::new(
-        &p,
-        Cluster {
-            arms: vec![],
-            object: true,
-        },
-    );
-    let mut f = |a: &[f64]| {
-        local.exogenous = Exogenous {
-            force: a.to_vec(),
-            ..exo.clone()
-        };
-        local.cost(&[]).total()
+    let cluster = Cluster {
+        arms: vec![],
+        object: true,
     };
+    let mut f = input_cost(&p, cluster, &[], &exo, |e, a| e.force = a.to_vec());
     check_fd("object dL/dA", &da, &exo.force, &mut f, 1e-5, 120, &mut rng);
 }
 
@@ -204,13 +195,7 @@ fn object_aware_gradient_and_anchor_match_fd() {
     let arm = 2;
     let tau_all = torques(&p, &mut rng, 0.5);
     let tau = tau_all[arm * 2 * p.intervals..(arm + 1) * 2 * p.intervals].to_vec();
-    let mut ocp = Ocp::new(
-        &p,
-        Cluster {
-            arms: vec![arm],
-            object: true,
-        },
-    );
+    let mut ocp = cluster_ocp(&p, vec![arm], true);
     let kbar = 300.0;
     let exo = Exogenous {
         force: random_seq(
@@ -236,20 +221,11 @@ fn object_aware_gradient_and_anchor_match_fd() {
         100,
         &mut rng,
     );
-    let mut local = Ocp::new(
-        &p,
-        Cluster {
-            arms: vec![arm],
-            object: true,
-        },
-    );
-    let mut f = |a: &[f64]| {
-        local.exogenous = Exogenous {
-            force: a.to_vec(),
-            ..exo.clone()
-        };
-        local.cost(&tau).total()
+    let cluster = Cluster {
+        arms: vec![arm],
+        object: true,
     };
+    let mut f = input_cost(&p, cluster, &tau, &exo, |e, a| e.force = a.to_vec());
     check_fd(
         "object-aware dL/dA",
         &da,
@@ -370,13 +346,7 @@ fn decomposition_reproduces_coupled_model() {
                 .collect()
         };
         // Object alone.
-        let mut obj = Ocp::new(
-            &p,
-            Cluster {
-                arms: vec![],
-                object: true,
-            },
-        );
+        let mut obj = cluster_ocp(&p, vec![], true);
         obj.exogenous = Exogenous {
             force: kz(None),
             object_price: sum_beta(None),
@@ -395,68 +365,28 @@ fn decomposition_reproduces_coupled_model() {
             let tau_a = &tau[a * two_n..(a + 1) * two_n];
             let g_a = &grad[a * two_n..(a + 1) * two_n];
             // Price-only arm.
-            let mut arm = Ocp::new(
-                &p,
-                Cluster {
-                    arms: vec![a],
-                    object: false,
-                },
-            );
+            let mut arm = cluster_ocp(&p, vec![a], false);
             arm.exogenous = Exogenous {
                 position: r.clone(),
                 arm_price: beta_o[a].clone(),
                 ..Default::default()
             };
             arm.gradient(tau_a);
-            assert!(
-                rel_err(arm.sweep().arm_positions(0), &arm_pos[a], 1.0) <= 1e-12,
-                "{name}: arm {a} positions"
-            );
-            assert!(
-                rel_err(arm.sweep().gradient(), g_a, 1e-12) <= 1e-10,
-                "{name}: arm {a} gradient"
-            );
-            assert!(
-                rel_err(
-                    arm.sweep().input_sensitivity(0),
-                    &beta[a].iter().map(|v| -v).collect::<Vec<_>>(),
-                    1e-12
-                ) <= 1e-10,
-                "{name}: arm {a} price"
-            );
+            let price: Vec<f64> = beta[a].iter().map(|v| -v).collect();
+            let coupled = (&arm_pos[a][..], g_a, &price[..]);
+            assert_arm_matches(&arm, coupled, &format!("{name}: arm {a}"));
             // Object-aware arm.
-            let mut aware = Ocp::new(
-                &p,
-                Cluster {
-                    arms: vec![a],
-                    object: true,
-                },
-            );
+            let mut aware = cluster_ocp(&p, vec![a], true);
             aware.exogenous = Exogenous {
                 force: kz(Some(a)),
                 object_price: sum_beta(Some(a)),
                 ..Default::default()
             };
             aware.gradient(tau_a);
-            assert!(
-                rel_err(aware.sweep().arm_positions(0), &arm_pos[a], 1.0) <= 1e-12,
-                "{name}: aware {a} positions"
-            );
+            assert_arm_matches(&aware, coupled, &format!("{name}: aware {a}"));
             assert!(
                 rel_err(aware.sweep().object_positions(), &r, 1.0) <= 1e-12,
                 "{name}: aware {a} object copy"
-            );
-            assert!(
-                rel_err(aware.sweep().gradient(), g_a, 1e-12) <= 1e-10,
-                "{name}: aware {a} gradient"
-            );
-            assert!(
-                rel_err(
-                    aware.sweep().input_sensitivity(0),
-                    &beta[a].iter().map(|v| -v).collect::<Vec<_>>(),
-                    1e-12
-                ) <= 1e-10,
-                "{name}: aware {a} price"
             );
         }
     }

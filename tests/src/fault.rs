@@ -34,8 +34,8 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use protocol::ipc::{NodeEvent, NodeLink, ReceivedPrediction};
 use protocol::{
-    ControlToNode, PredictionHeader, ProtocolError, ResponseHeader, Shape, SolveStatus,
-    SolveSummary, SubsystemId,
+    Answer, ControlToNode, PredictionHeader, ProtocolError, ResponseHeader, SolveStatus,
+    SubsystemId,
 };
 use subsystem_node::node::Link;
 use tracing::{debug, warn};
@@ -210,23 +210,12 @@ impl FaultyLink {
     }
 
     /// Sends the bad answers due at `round`; `true` if that was the answer.
-    fn misbehave(
-        &self,
-        round: u64,
-        shape: Shape,
-        summary: SolveSummary,
-        data: &[f64],
-    ) -> Result<bool, ProtocolError> {
+    fn misbehave(&self, answer: Answer<'_>) -> Result<bool, ProtocolError> {
         let id = self.inner.subsystem();
-        let header = protocol::Response {
-            nonce: self.inner.nonce().unwrap_or(0),
-            round,
-            subsystem: id,
-            shape,
-            summary,
-            data,
-        }
-        .header()?;
+        let Answer { round, data, .. } = answer;
+        let header = answer
+            .response(self.inner.nonce().unwrap_or(0), id)
+            .header()?;
         if self.faults.wrong_nonce {
             let forged = ResponseHeader {
                 nonce: header.nonce ^ 0x5eed_5eed_5eed_5eed,
@@ -324,16 +313,10 @@ impl Link for FaultyLink {
         self.inner.send_ready(setup)
     }
 
-    fn send_response(
-        &self,
-        round: u64,
-        shape: Shape,
-        summary: SolveSummary,
-        data: &[f64],
-    ) -> Result<(), ProtocolError> {
-        if self.misbehave(round, shape, summary, data)? {
+    fn send_response(&self, answer: Answer<'_>) -> Result<(), ProtocolError> {
+        if self.misbehave(answer)? {
             return Ok(());
         }
-        self.inner.send_response(round, shape, summary, data)
+        self.inner.send_response(answer)
     }
 }

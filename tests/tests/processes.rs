@@ -3,23 +3,16 @@
 
 mod util;
 
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use util::{alive, bin, cpu_seconds, fresh_run, logged_run, result, Fixture};
+use util::{alive, cpu_seconds, fresh_run, logged_run, result, Fixture};
 
 const NODES: [&str; 3] = ["arm-1", "arm-2", "object"];
 const LONG: Duration = Duration::from_secs(120);
 
 fn launch(fx: &mut Fixture, name: &str, args: &[&str], out: &std::path::Path) -> usize {
-    let mut c = Command::new(bin("launch"));
-    c.arg("run")
-        .args(args)
-        .arg("--out")
-        .arg(out)
-        .env("RUST_LOG", "info");
-    fx.spawn(name, c)
+    fx.launch_run(name, args, out, &[])
 }
 
 fn torques(v: &Value) -> Vec<f64> {

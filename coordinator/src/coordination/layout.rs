@@ -2,6 +2,7 @@
 //! requests: the layout of the vector and the request builder (sequence layout: see
 //! `subsystem_node::local`).
 
+use subsystem_node::local::add_k_times;
 use subsystem_node::local::{LocalKind, Response, Stage, Subsystem};
 use subsystem_node::model::Problem;
 
@@ -138,14 +139,6 @@ impl Layout {
                 out[self.sigma()].copy_from_slice(&responses[self.arms].price);
             }
         }
-    }
-}
-
-/// `K * v` for a 2x2 `K`, per two-vector of `v`, added to `out`.
-pub(crate) fn add_k_times(k: &[[f64; 2]; 2], v: &[f64], out: &mut [f64], sign: f64) {
-    for (o, z) in out.chunks_exact_mut(2).zip(v.chunks_exact(2)) {
-        o[0] += sign * (k[0][0] * z[0] + k[0][1] * z[1]);
-        o[1] += sign * (k[1][0] * z[0] + k[1][1] * z[1]);
     }
 }
 

@@ -16,9 +16,7 @@ use super::wait::{Wait, Waiter, Wake};
 use super::{Svc, COORDINATOR_NODE_NAME};
 use crate::coordinator_to_node::{self, ControlToNode, PredictionHeader, ToNode};
 use crate::naming::{service_name, Channel, RunId, SubsystemId};
-use crate::node_to_coordinator::{
-    self, ControlToCoordinator, Register, Response, ResponseHeader, SolveSummary,
-};
+use crate::node_to_coordinator::{self, Answer, ControlToCoordinator, Register, ResponseHeader};
 use crate::{Expected, LinkError, ProtocolError, RoundRule, Shape, WireError};
 
 /// Capacity of a node's control publisher: `Register` is a few bytes.
@@ -222,22 +220,9 @@ impl NodeLink {
 
     /// Sends the response of `round` (with the session nonce from `Setup`; before any
     /// `Setup` the nonce is 0 and the coordinator drops the response as foreign).
-    pub fn send_response(
-        &self,
-        round: u64,
-        shape: Shape,
-        summary: SolveSummary,
-        data: &[f64],
-    ) -> Result<(), ProtocolError> {
-        let response = Response {
-            nonce: self.nonce.unwrap_or(0),
-            round,
-            subsystem: self.subsystem,
-            shape,
-            summary,
-            data,
-        };
-        Ok(self.responses.send(response.header()?, data)?)
+    pub fn send_response(&self, answer: Answer<'_>) -> Result<(), ProtocolError> {
+        let response = answer.response(self.nonce.unwrap_or(0), self.subsystem);
+        Ok(self.responses.send(response.header()?, answer.data)?)
     }
 
     /// Sends `data` under `header` exactly as given: no check, no nonce filled in.

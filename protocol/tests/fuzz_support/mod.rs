@@ -122,38 +122,26 @@ pub fn response_header(b: &[u8]) -> ResponseHeader {
     }
 }
 
+/// Appends the little-endian bytes of the fields of `h`, in the order given.
+macro_rules! le_bytes {
+    ($b:ident, $h:ident: $($field:ident),*) => {
+        $($b.extend($h.$field.to_le_bytes());)*
+    };
+}
+
 pub fn prediction_bytes(h: &PredictionHeader, payload: &[f64]) -> Vec<u8> {
     let mut b = Vec::with_capacity(PREDICTION_HEADER_BYTES + 8 * payload.len());
-    b.extend(h.protocol_version.to_le_bytes());
-    b.extend(h.kind.to_le_bytes());
-    b.extend(h.nonce.to_le_bytes());
-    b.extend(h.round.to_le_bytes());
-    b.extend(h.subsystem.to_le_bytes());
-    b.extend(h.n_sequences.to_le_bytes());
-    b.extend(h.samples.to_le_bytes());
-    b.extend(h.stage.to_le_bytes());
-    b.extend(h.proximal_weight.to_le_bytes());
+    le_bytes!(b, h: protocol_version, kind, nonce, round, subsystem, n_sequences, samples);
+    le_bytes!(b, h: stage, proximal_weight);
     payload.iter().for_each(|v| b.extend(v.to_le_bytes()));
     b
 }
 
 pub fn response_bytes(h: &ResponseHeader, payload: &[f64]) -> Vec<u8> {
     let mut b = Vec::with_capacity(RESPONSE_HEADER_BYTES + 8 * payload.len());
-    b.extend(h.protocol_version.to_le_bytes());
-    b.extend(h.kind.to_le_bytes());
-    b.extend(h.nonce.to_le_bytes());
-    b.extend(h.round.to_le_bytes());
-    b.extend(h.subsystem.to_le_bytes());
-    b.extend(h.n_sequences.to_le_bytes());
-    b.extend(h.samples.to_le_bytes());
-    b.extend(h.reserved.to_le_bytes());
-    b.extend(h.local_cost.to_le_bytes());
-    b.extend(h.iterations.to_le_bytes());
-    b.extend(h.status.to_le_bytes());
-    b.extend(h.gradient_norm.to_le_bytes());
-    b.extend(h.solve_seconds.to_le_bytes());
-    b.extend(h.min_curvature.to_le_bytes());
-    b.extend(h.cpu_seconds.to_le_bytes());
+    le_bytes!(b, h: protocol_version, kind, nonce, round, subsystem, n_sequences, samples);
+    le_bytes!(b, h: reserved, local_cost, iterations, status, gradient_norm, solve_seconds);
+    le_bytes!(b, h: min_curvature, cpu_seconds);
     payload.iter().for_each(|v| b.extend(v.to_le_bytes()));
     b
 }

@@ -10,8 +10,8 @@ use std::time::{Duration, Instant};
 
 use protocol::ipc::NodeEvent;
 use protocol::{
-    ControlToNode, LinkError, MessageKind, Prediction, PredictionHeader, ProtocolError,
-    ResponseHeader, Setup, Shape, Shutdown, SolveSummary, SubsystemId, ToNode, WireError,
+    Answer, ControlToNode, LinkError, MessageKind, Prediction, PredictionHeader, ProtocolError,
+    ResponseHeader, Setup, Shape, Shutdown, SubsystemId, ToNode, WireError,
 };
 
 use super::codec;
@@ -129,24 +129,12 @@ impl Link for MemoryLink {
             .map_err(|_| closed())
     }
 
-    fn send_response(
-        &self,
-        round: u64,
-        shape: Shape,
-        summary: SolveSummary,
-        data: &[f64],
-    ) -> Result<(), ProtocolError> {
-        let header = protocol::Response {
-            nonce: self.nonce.unwrap_or(0),
-            round,
-            subsystem: self.subsystem,
-            shape,
-            summary,
-            data,
-        }
-        .header()?;
+    fn send_response(&self, answer: Answer<'_>) -> Result<(), ProtocolError> {
+        let header = answer
+            .response(self.nonce.unwrap_or(0), self.subsystem)
+            .header()?;
         self.outgoing
-            .send(FromNode::Response(header, data.to_vec()))
+            .send(FromNode::Response(header, answer.data.to_vec()))
             .map_err(|_| closed())
     }
 }

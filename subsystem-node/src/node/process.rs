@@ -13,9 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use protocol::ipc::{remove_run_leftovers, NodeEvent, NodeLink, NodeOptions, ReceivedPrediction};
-use protocol::{
-    LinkError, PredictionHeader, ProtocolError, RunId, Shape, SolveSummary, SubsystemId,
-};
+use protocol::{Answer, LinkError, PredictionHeader, ProtocolError, RunId, SubsystemId};
 use tracing::{debug, info, warn};
 
 use super::server::{End, Link, Server};
@@ -73,14 +71,8 @@ impl Link for NodeLink {
         NodeLink::send_ready(self, setup)
     }
 
-    fn send_response(
-        &self,
-        round: u64,
-        shape: Shape,
-        summary: SolveSummary,
-        data: &[f64],
-    ) -> Result<(), ProtocolError> {
-        NodeLink::send_response(self, round, shape, summary, data)
+    fn send_response(&self, answer: Answer<'_>) -> Result<(), ProtocolError> {
+        NodeLink::send_response(self, answer)
     }
 }
 

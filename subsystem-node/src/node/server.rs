@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use protocol::ipc::NodeEvent;
 use protocol::{
-    ControlToNode, Expected, PredictionHeader, ProtocolError, RoundRule, Setup, Shape,
+    Answer, ControlToNode, Expected, PredictionHeader, ProtocolError, RoundRule, Setup, Shape,
     SolveSummary, SubsystemId, ToNode, WireError,
 };
 use tracing::{debug, info, warn};
@@ -46,13 +46,7 @@ pub trait Link {
     /// Tells the coordinator that `Setup` is done, `setup` after it arrived.
     fn send_ready(&self, setup: Duration) -> std::result::Result<(), ProtocolError>;
     /// Sends the answer of `round`.
-    fn send_response(
-        &self,
-        round: u64,
-        shape: Shape,
-        summary: SolveSummary,
-        data: &[f64],
-    ) -> std::result::Result<(), ProtocolError>;
+    fn send_response(&self, answer: Answer<'_>) -> std::result::Result<(), ProtocolError>;
 }
 
 /// How a node's service ended without an error.
@@ -337,20 +331,27 @@ impl<L: Link> Server<L> {
         let id = self.link.subsystem();
         match answer {
             Ok(summary) => {
+                let answer = Answer {
+                    round,
+                    shape: worker.response,
+                    summary,
+                    data: &worker.payload,
+                };
                 self.link
-                    .send_response(round, worker.response, summary, &worker.payload)
+                    .send_response(answer)
                     .map_err(link_error(format!("sending the response of round {round}")))?;
                 debug!(subsystem = %id, round, iterations = summary.iterations, cost = summary.local_cost, seconds = summary.solve_seconds, ?ask, "round answered");
                 Ok(())
             }
             Err(e) => {
                 worker.payload.fill(0.0);
-                if let Err(send) = self.link.send_response(
+                let answer = Answer {
                     round,
-                    worker.response,
-                    codec::failed_summary(),
-                    &worker.payload,
-                ) {
+                    shape: worker.response,
+                    summary: codec::failed_summary(),
+                    data: &worker.payload,
+                };
+                if let Err(send) = self.link.send_response(answer) {
                     warn!(subsystem = %id, error = %send, "could not report the failed computation");
                 }
                 Err(Error::Round {

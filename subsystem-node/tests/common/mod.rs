@@ -2,6 +2,7 @@
 //! helpers.
 #![allow(dead_code)]
 
+use subsystem_node::local::add_k_times;
 use subsystem_node::local::{LocalKind, Subsystem};
 use subsystem_node::model::Problem;
 use subsystem_node::ocp::Ocp;
@@ -106,16 +107,8 @@ pub fn predictions(p: &Problem, subsystem: Subsystem, kind: LocalKind) -> (Vec<f
         }
         (Subsystem::Arm(i), LocalKind::PriceOnly) => {
             let k = p.arms[i].stiffness;
-            let beta_o = sw
-                .anchor_sensitivity()
-                .chunks_exact(2)
-                .flat_map(|s| {
-                    [
-                        -(k[0][0] * s[0] + k[0][1] * s[1]),
-                        -(k[1][0] * s[0] + k[1][1] * s[1]),
-                    ]
-                })
-                .collect();
+            let mut beta_o = vec![0.0; sw.anchor_sensitivity().len()];
+            add_k_times(&k, sw.anchor_sensitivity(), &mut beta_o, -1.0);
             (sw.object_positions().to_vec(), beta_o)
         }
         (Subsystem::Object, _) => {

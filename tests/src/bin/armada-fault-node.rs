@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use armada_tests::fault::{Faults, FaultyLink, VAR};
 use clap::Parser;
+use subsystem_node::app::parse_args;
 use subsystem_node::node::process::{report, run_with, DEFAULT_LOG};
 use subsystem_node::node::NodeArgs;
 
@@ -19,12 +20,9 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli = match parse_args::<Cli>() {
         Ok(cli) => cli,
-        Err(e) => {
-            let _ = e.print();
-            return ExitCode::FAILURE;
-        }
+        Err(code) => return code,
     };
     subsystem_node::app::init_tracing(DEFAULT_LOG);
     let args = &cli.node;
