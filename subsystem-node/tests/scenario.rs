@@ -475,11 +475,11 @@ end_effector = [0.2, 0.35]
 base = [0.7, 0.0]
 mirror = -1.0
 mounting_angle = 0.1
+stiffness = [[100.0, 0.0], [0.0, 100.0]]
 links = [
   { mass = 1.0, length = 0.25, com = 0.125, inertia = 0.005 },
   { mass = 1.0, length = 0.25, com = 0.125, inertia = 0.005 },
 ]
-stiffness = [[100.0, 0.0], [0.0, 100.0]]
 end_effector = [0.5, 0.3]
 elbow = "negative"
 "#;
