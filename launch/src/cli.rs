@@ -21,6 +21,7 @@ Examples:
   launch                                  run dual-arm as processes, write out/
   launch run ring-16 --out out/ring-16    any built-in scenario or a TOML file
   launch centralized dual-arm             the reference solver alone
+  launch mpc                              the closed loop: dual-arm-push, 20 steps
   launch compare dual-arm ring-4          every method side by side
   launch bench --quick                    round cost and scaling (bench.json)
   launch scenario ring-4 > my.toml        a built-in scenario as TOML
@@ -65,6 +66,14 @@ pub enum Command {
   launch centralized                      dual-arm, into out/
   launch centralized dual-arm-paper --out out/paper")]
     Centralized(CentralizedArgs),
+    /// Runs the closed loop (receding horizon from the measured state) beside the
+    /// centralised loop on the same plant.
+    #[command(after_help = "Examples:
+  launch mpc                              dual-arm-push, the scenario's 20 steps, into out/mpc
+  launch mpc dual-arm --steps 40          another scenario, more steps
+  launch mpc --iterations-per-step 1      the real-time iteration: one outer iteration per step
+  launch mpc my.toml --out out/my-mpc     a scenario file with [mpc] and [plant] (see launch scenario)")]
+    Mpc(crate::mpc::MpcArgs),
     /// Measures round cost against its floors and scaling over ring-n (bench.json).
     #[command(after_help = "Examples:
   launch bench --quick                    ring-2, ring-4, ring-8; well under a minute
@@ -179,6 +188,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         }
         Some(Command::Run(args)) => run_hierarchical(args, quiet),
         Some(Command::Compare(args)) => crate::compare::run(args, quiet),
+        Some(Command::Mpc(args)) => crate::mpc::run(args, quiet),
         Some(Command::Bench(args)) => crate::bench::run(args, quiet),
         Some(Command::Clean(args)) => crate::clean::run(args, quiet),
         Some(Command::Coordinator(args)) => Ok(coordinator::process::main(&args)),

@@ -33,7 +33,7 @@ use crate::common::write_output;
 
 /// Width of every figure (px).
 pub const WIDTH: u32 = 800;
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 /// The family name inside the embedded font file.
 const FONT_FAMILY: &str = "DejaVu Sans";
 static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -55,11 +55,11 @@ const PALETTE: [RGBColor; 10] = [
 /// line styles only.
 const LEGEND_ARMS: usize = 8;
 
-fn colour(i: usize) -> RGBColor {
+pub(crate) fn colour(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-fn register_font() -> Result<()> {
+pub(crate) fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {
@@ -69,7 +69,7 @@ fn register_font() -> Result<()> {
     result
 }
 
-fn drawing<E: std::fmt::Display>(e: E) -> anyhow::Error {
+pub(crate) fn drawing<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("drawing failed: {e}")
 }
 
@@ -88,16 +88,19 @@ pub struct FigureData<'a> {
     pub position_reference: Option<&'a [[f64; 2]]>,
     /// Title prefix: scenario and method.
     pub title: String,
+    /// Time spans `(start, end)` (s) of pushes on the load, shaded in the panels over
+    /// time (a closed loop's; none for one horizon).
+    pub pushes: &'a [(f64, f64)],
 }
 
 /// One figure, drawable on any backend.
-trait Figure {
+pub(crate) trait Figure {
     fn name(&self) -> &'static str;
     fn height(&self) -> u32;
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>;
 }
 
-fn render<F: Figure>(figure: &F, dir: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn render<F: Figure>(figure: &F, dir: &Path) -> Result<Vec<PathBuf>> {
     let size = (WIDTH, figure.height());
     let mut svg_text = String::new();
     {
@@ -200,7 +203,7 @@ pub fn write_all(data: &FigureData<'_>, dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// Range of `values` with a margin, never empty; `headroom` (a fraction of the span)
 /// above it leaves the legend room in the upper right.
-fn padded(values: impl Iterator<Item = f64>, headroom: f64) -> (f64, f64) {
+pub(crate) fn padded(values: impl Iterator<Item = f64>, headroom: f64) -> (f64, f64) {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
@@ -214,7 +217,7 @@ fn padded(values: impl Iterator<Item = f64>, headroom: f64) -> (f64, f64) {
 }
 
 /// Tick labels for an axis over `range`: as many decimals as its span needs, no "-0".
-fn tick_format(range: (f64, f64)) -> impl Fn(&f64) -> String {
+pub(crate) fn tick_format(range: (f64, f64)) -> impl Fn(&f64) -> String {
     let span = (range.1 - range.0).abs().max(1e-300);
     let decimals = ((-span.log10()).ceil() + 1.0).clamp(0.0, 12.0) as usize;
     move |v: &f64| {
@@ -291,6 +294,14 @@ fn style_legend<'a, DB: DrawingBackend + 'a>(
                 DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, dashed_style(grey))
             });
     }
+    draw_legend(chart)?;
+    Ok(())
+}
+
+/// The legend of `chart`'s labelled series, in its upper right corner.
+pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+) -> Result<()> {
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
@@ -298,7 +309,29 @@ fn style_legend<'a, DB: DrawingBackend + 'a>(
         .border_style(BLACK)
         .label_font((FONT, 15))
         .draw()
-        .map_err(drawing)?;
+        .map_err(drawing)
+}
+
+/// A black dashed horizontal line at `y` over `x`, labelled for the legend (a
+/// tolerance, a deadline).
+pub(crate) fn limit_line<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    x: (f64, f64),
+    y: f64,
+    label: String,
+) -> Result<()> {
+    chart
+        .draw_series(DashedLineSeries::new(
+            vec![(x.0, y), (x.1, y)],
+            8,
+            5,
+            BLACK.stroke_width(2),
+        ))
+        .map_err(drawing)?
+        .label(label)
+        .legend(|(x, y)| {
+            DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, BLACK.stroke_width(2))
+        });
     Ok(())
 }
 
@@ -345,7 +378,7 @@ impl Figure for TimePanels<'_> {
                 mine.len() + 2
             } else {
                 2
-            };
+            } + usize::from(!d.pushes.is_empty());
             let headroom = if joint == 0 {
                 0.09 * legend_rows as f64
             } else {
@@ -375,6 +408,7 @@ impl Figure for TimePanels<'_> {
                 .axis_desc_style((FONT, 17))
                 .draw()
                 .map_err(drawing)?;
+            crate::mpc::figures::mark_pushes(&mut chart, d.pushes, (lo, hi))?;
             for (a, arm) in mine.iter().enumerate() {
                 chart
                     .draw_series(LineSeries::new(
@@ -506,27 +540,14 @@ impl Figure for Convergence<'_> {
                 .map_err(drawing)?;
         }
         if let Some(tol) = d.tolerance.filter(|t| positive(*t)) {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    vec![(0.5, tol.log10()), (last as f64 + 0.5, tol.log10())],
-                    8,
-                    5,
-                    BLACK.stroke_width(2),
-                ))
-                .map_err(drawing)?
-                .label(format!("tolerance {tol:.0e}"))
-                .legend(|(x, y)| {
-                    DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, BLACK.stroke_width(2))
-                });
+            limit_line(
+                &mut chart,
+                (0.5, last as f64 + 0.5),
+                tol.log10(),
+                format!("tolerance {tol:.0e}"),
+            )?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 15))
-            .draw()
-            .map_err(drawing)?;
+        draw_legend(&mut chart)?;
         Ok(())
     }
 }
@@ -670,14 +691,7 @@ impl Figure for Load<'_> {
                 .label("end")
                 .legend(|(x, y)| Cross::new((x + 10, y), 5, BLACK.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 15))
-            .draw()
-            .map_err(drawing)?;
+        draw_legend(&mut chart)?;
 
         // The force error.
         let times = &d.solution.times;
@@ -705,6 +719,7 @@ impl Figure for Load<'_> {
             .axis_desc_style((FONT, 17))
             .draw()
             .map_err(drawing)?;
+        crate::mpc::figures::mark_pushes(&mut chart, d.pushes, (f0, f1))?;
         for (k, name) in ["x", "y"].into_iter().enumerate() {
             let c = colour(k + 2);
             let f = &d.solution.force_error;
@@ -746,14 +761,7 @@ impl Figure for Load<'_> {
                     DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, dashed_style(grey))
                 });
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 15))
-            .draw()
-            .map_err(drawing)?;
+        draw_legend(&mut chart)?;
         Ok(())
     }
 }

@@ -14,6 +14,7 @@ mod compare;
 mod figures;
 mod guard;
 mod motion;
+mod mpc;
 mod outputs;
 mod processes;
 mod progress;

@@ -80,6 +80,7 @@ pub fn write_all(
         position_reference: (problem.position_weight > 0.0)
             .then_some(problem.position_reference.as_slice()),
         title: format!("{} · {}", result.scenario, result.method),
+        pushes: &[],
     };
     files.extend(figures::write_all(&data, dir)?);
     files.extend(crate::motion::write_run(
@@ -99,7 +100,7 @@ fn trajectory(problem: &Problem, torques: &[Vec<[f64; 2]>]) -> Result<Trajectory
 
 /// Formats a number for CSV: shortest round-trip text (decimal, or exponent for very
 /// small or large magnitudes), empty when not finite.
-fn num(out: &mut String, v: f64) {
+pub(crate) fn num(out: &mut String, v: f64) {
     if v == 0.0 || (v.is_finite() && (1e-4..1e15).contains(&v.abs())) {
         let _ = write!(out, "{v}");
     } else if v.is_finite() {
@@ -137,7 +138,7 @@ pub fn trajectory_header(arms: usize) -> Vec<String> {
     h
 }
 
-fn trajectory_csv(problem: &Problem, t: &Trajectory, ff: &[Vec<[f64; 2]>]) -> String {
+pub(crate) fn trajectory_csv(problem: &Problem, t: &Trajectory, ff: &[Vec<[f64; 2]>]) -> String {
     let arms = t.arm_angles.len();
     let mut out = trajectory_header(arms).join(",");
     out.push('\n');

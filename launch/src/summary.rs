@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use coordinator::report::RunResult;
+use coordinator::report::{ProcessInfo, RunResult};
 
 /// Prints the summary of `r`; `files` are the outputs written (`result.json` first).
 pub fn print(r: &RunResult, files: &[PathBuf]) {
@@ -62,14 +62,7 @@ pub fn print(r: &RunResult, files: &[PathBuf]) {
     if r.method == "paper" {
         println!("note            the paper's scheme holds the prices at zero: its consistent point is not the optimum (the gap above)");
     }
-    if !r.processes.is_empty() {
-        let names: Vec<String> = r
-            .processes
-            .iter()
-            .map(|p| format!("{} ({})", p.name, p.pid))
-            .collect();
-        println!("processes       {}", names.join(", "));
-    }
+    print_processes(&r.processes);
     println!(
         "coordination    {:.3} s{}",
         r.coordination_seconds,
@@ -85,6 +78,17 @@ pub fn print(r: &RunResult, files: &[PathBuf]) {
     }
     println!("wall time       {:.3} s", r.wall_seconds);
     print_files(files);
+}
+
+/// Prints the processes of a run with their ids (nothing for none).
+pub fn print_processes(processes: &[ProcessInfo]) {
+    if !processes.is_empty() {
+        let names: Vec<String> = processes
+            .iter()
+            .map(|p| format!("{} ({})", p.name, p.pid))
+            .collect();
+        println!("processes       {}", names.join(", "));
+    }
 }
 
 /// Prints where the files are: the folder, then the file names.

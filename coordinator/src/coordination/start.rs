@@ -42,12 +42,14 @@ pub(crate) fn predictions(
     })
 }
 
-/// Every subsystem at rest at its initial position, prices zero.
+/// Every subsystem at rest at its initial position, prices zero: the horizon's initial
+/// angles (in a closed-loop step the measured ones, not the servo's set point `q0`; in
+/// an open-loop run the two are the same numbers).
 pub(crate) fn at_rest(problem: &Problem, layout: &Layout) -> Vec<f64> {
     let mut z0 = vec![0.0; layout.len()];
     for a in 0..layout.arms {
         let arm = &problem.arms[a];
-        let p0 = arm.position(arm.q0);
+        let p0 = arm.position([arm.initial[0], arm.initial[1]]);
         for c in z0[layout.z(a)].chunks_exact_mut(2) {
             c.copy_from_slice(&p0);
         }
@@ -148,4 +150,32 @@ pub(crate) fn scale(layout: &Layout, w: &[f64], z0: &[f64]) -> Vec<f64> {
         scale[r.clone()].iter_mut().for_each(|s| *s = 1.0 / bs);
     }
     scale
+}
+
+#[cfg(test)]
+mod tests {
+    use subsystem_node::receding::SystemState;
+    use subsystem_node::scenario::builtin;
+
+    use super::*;
+
+    /// Rest is where the horizon starts: the measured angles of a closed-loop step (not
+    /// the servo's set point), the scenario's own in an open-loop run.
+    #[test]
+    fn rest_is_the_horizon_s_initial_position() {
+        let scenario = builtin("dual-arm").unwrap();
+        let open = Problem::new(&scenario);
+        let layout = Layout::new(&open, LocalKind::ObjectAware, true);
+        let z = at_rest(&open, &layout);
+        assert_eq!(z[layout.z(0)][..2], open.arms[0].position(open.arms[0].q0));
+        let mut measured = SystemState::initial(&open);
+        measured.arms[0][0] += 0.1;
+        let step = Problem::at_step(&scenario, 3, &measured).unwrap();
+        let z = at_rest(&step, &layout);
+        let moved = step.arms[0].position([measured.arms[0][0], measured.arms[0][1]]);
+        assert_ne!(moved, step.arms[0].position(step.arms[0].q0));
+        for sample in z[layout.z(0)].chunks_exact(2) {
+            assert_eq!(sample, moved);
+        }
+    }
 }

@@ -1,0 +1,245 @@
+//! `launch mpc`: the closed loop of docs/model.md "Receding horizon". Each control interval
+//! the plant's state is measured, the hierarchical coordination plans the step's OCP from
+//! it (warm-started from the last plan shifted by one interval) and the plant applies
+//! every arm's first interval. The centralised loop runs beside it on the same plant
+//! (same pushes, same noise), the reference that the hierarchical loop is measured
+//! against: per step the gap of `J_k` to a centralised solve from the same measured
+//! state, over the loop `J_cl` and the largest difference of the applied torques.
+//!
+//! Writes `mpc.json` ([`report`]), `mpc.csv` and the figures ([`outputs`]) and prints
+//! the summary.
+
+pub(crate) mod figures;
+mod outputs;
+mod report;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use coordinator::closed_loop::{
+    run_closed_loop, Centralized, ClosedLoopOptions, ClosedLoopResult, Hierarchical,
+};
+use coordinator::coordination::CoordinationOptions;
+use coordinator::report::{ProcessInfo, EXIT_NOT_CONVERGED};
+use coordinator::resources::Placement;
+use coordinator::transport::InProcess;
+use subsystem_node::local::default_options as local_options;
+use subsystem_node::model::Problem;
+use subsystem_node::scenario::Scenario;
+
+use crate::common::{load_scenario, prepare_output_dir, write_output};
+use report::MpcReport;
+
+/// Where the subsystems of the hierarchical loop run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MpcTransport {
+    /// Every subsystem in this process.
+    InProcess,
+}
+
+impl MpcTransport {
+    fn name(self) -> &'static str {
+        match self {
+            MpcTransport::InProcess => "in-process",
+        }
+    }
+}
+
+/// Arguments of `launch mpc`.
+#[derive(Debug, Args, Clone)]
+pub struct MpcArgs {
+    /// A built-in scenario (dual-arm-push, dual-arm, ring-N, ...) or a TOML file.
+    #[arg(default_value = "dual-arm-push")]
+    pub scenario: String,
+    /// Closed-loop steps K (one control interval T each); default the scenario's
+    /// `[mpc] steps`.
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// The real-time iteration: stop each step's coordination after this many outer
+    /// iterations and apply the plan it has.
+    #[arg(long)]
+    pub iterations_per_step: Option<usize>,
+    #[command(flatten)]
+    pub coordination: coordinator::cli::CoordinationArgs,
+    /// Where the subsystems run.
+    #[arg(long, value_enum, default_value_t = MpcTransport::InProcess)]
+    pub transport: MpcTransport,
+    /// Output folder for mpc.json, mpc.csv and the figures.
+    #[arg(long, default_value = "out/mpc")]
+    pub out: PathBuf,
+}
+
+/// What a run of `launch mpc` is, checked before any work.
+#[derive(Debug)]
+struct Plan {
+    scenario: Scenario,
+    loop_options: ClosedLoopOptions,
+    coordination: CoordinationOptions,
+}
+
+impl MpcArgs {
+    /// Loads the scenario and checks every setting, naming the one at fault.
+    fn plan(&self) -> Result<Plan> {
+        let scenario = load_scenario(&self.scenario)?;
+        let mut loop_options = ClosedLoopOptions::for_scenario(&scenario);
+        if let Some(steps) = self.steps {
+            loop_options.steps = steps;
+        }
+        loop_options.iterations_per_step = self.iterations_per_step;
+        loop_options.validate(&scenario).map_err(|e| match e {
+            coordinator::Error::Setting { field, reason } => {
+                anyhow::anyhow!("--{}: {reason}", field.replace('_', "-"))
+            }
+            other => other.into(),
+        })?;
+        let coordination = self.coordination.options();
+        coordination.validate()?;
+        Ok(Plan {
+            scenario,
+            loop_options,
+            coordination,
+        })
+    }
+}
+
+/// Runs `launch mpc`.
+pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
+    let plan = args.plan()?;
+    coordinator::machine::guard(&plan.scenario, &plan.coordination, Placement::InProcess, 0)?;
+    prepare_output_dir(&args.out)?;
+    let clock = Instant::now();
+    let hierarchical = match args.transport {
+        MpcTransport::InProcess => hierarchical_in_process(&plan)?,
+    };
+    let centralized = run_closed_loop(
+        &plan.scenario,
+        &mut Centralized::default(),
+        &ClosedLoopOptions {
+            iterations_per_step: None,
+            compare_centralized: false,
+            ..plan.loop_options
+        },
+    )
+    .context("the centralised loop")?;
+    let mut report = MpcReport::new(
+        &plan.scenario,
+        plan.coordination.method.command_line(),
+        args.transport.name(),
+        plan.loop_options.iterations_per_step,
+        &hierarchical,
+        &centralized,
+    );
+    report.processes.push(ProcessInfo::this_process("launch"));
+    report.wall_seconds = clock.elapsed().as_secs_f64();
+    let json = write_output(&args.out, "mpc.json", &report.to_json())?;
+    let method = plan.coordination.method.name();
+    let files = outputs::write_all(
+        &outputs::LoopPair {
+            scenario: &plan.scenario,
+            method,
+            hierarchical: &hierarchical,
+            centralized: &centralized,
+        },
+        json,
+        &args.out,
+    )?;
+    if !quiet {
+        print_summary(&report, &files);
+    }
+    Ok(if report.every_step_as_asked() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_NOT_CONVERGED)
+    })
+}
+
+/// The hierarchical loop with every subsystem in this process.
+fn hierarchical_in_process(plan: &Plan) -> Result<ClosedLoopResult> {
+    let kind = plan.coordination.method.local_kind();
+    let transport = InProcess::new(&Problem::new(&plan.scenario), kind, local_options(kind))?;
+    // The warm steps keep the method's proximal continuation: without it, dual-arm-push
+    // took as many outer iterations per warm step (7.05) and more rounds (65 against 57
+    // per step), to the same loop (2026-12-25, on 428dd9c).
+    let mut controller = Hierarchical::new(transport, plan.coordination);
+    let options = ClosedLoopOptions {
+        compare_centralized: true,
+        ..plan.loop_options
+    };
+    run_closed_loop(&plan.scenario, &mut controller, &options).context("the hierarchical loop")
+}
+
+fn print_summary(r: &MpcReport<'_>, files: &[PathBuf]) {
+    let ms = |s: f64| format!("{:.2} ms", 1e3 * s);
+    println!("scenario        {}", r.scenario);
+    println!(
+        "method          {} ({}){}",
+        r.method,
+        r.transport,
+        r.iterations_per_step
+            .map(|i| format!(", real-time iteration: {i} per step"))
+            .unwrap_or_default()
+    );
+    println!(
+        "steps           {} of T = {} s, {} not converged{}",
+        r.steps.len(),
+        r.interval,
+        r.unconverged_steps.len(),
+        if r.unconverged_steps.is_empty() {
+            String::new()
+        } else {
+            format!(" (steps {:?})", r.unconverged_steps)
+        }
+    );
+    let pushes: Vec<String> = r
+        .pushes
+        .iter()
+        .map(|p| {
+            format!(
+                "({}, {}) N at {} s for {} s",
+                p.force[0], p.force[1], p.start, p.duration
+            )
+        })
+        .collect();
+    println!(
+        "pushes          {}",
+        if pushes.is_empty() {
+            "none".into()
+        } else {
+            pushes.join("; ")
+        }
+    );
+    if let Some(t) = r.warm_steps.solve_seconds {
+        println!(
+            "solve per step  warm steps: median {}, p95 {}, max {}; step 0 {}",
+            ms(t.median),
+            ms(t.p95),
+            ms(t.max),
+            ms(r.steps[0].solve_seconds)
+        );
+    }
+    if let (Some(mean), Some(max)) = (r.warm_steps.mean_iterations, r.warm_steps.max_iterations) {
+        println!(
+            "iterations      {mean:.2} per warm step (at most {max}); step 0 {}",
+            r.steps[0].iterations
+        );
+    }
+    println!(
+        "deadline misses {} of {} (solve longer than T)",
+        r.deadline_misses,
+        r.steps.len()
+    );
+    println!(
+        "J_cl            hierarchical {:.12}, centralised {:.12} (relative gap {:.3e})",
+        r.closed_loop_cost, r.centralized_closed_loop_cost, r.closed_loop_cost_gap
+    );
+    println!(
+        "max |dtau|      {:.3e} N m (applied feed-forward, vs the centralised loop)",
+        r.max_applied_torque_difference
+    );
+    crate::summary::print_processes(&r.processes);
+    println!("wall time       {:.3} s", r.wall_seconds);
+    crate::summary::print_files(files);
+}
