@@ -1,6 +1,9 @@
 //! `launch bench`: round cost against its floors and scaling over `ring-n`, measured
 //! side by side in one run by spawning `launch run` (this executable) and reading each
-//! run's `result.json`. Writes `bench.json` and `bench.md`.
+//! run's `result.json`; and the closed loop ([`mpc`], `launch mpc`). Writes `bench.json`
+//! and `bench.md`.
+
+mod mpc;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
@@ -124,6 +127,7 @@ struct Bench {
     quick: bool,
     round_cost: RoundCost,
     scaling: Vec<Scaling>,
+    mpc: mpc::MpcBench,
 }
 
 fn launch_run(out: &Path, case: &str, args: &[&str]) -> Result<Value> {
@@ -371,11 +375,13 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             time_ratio: seconds / central_seconds,
         });
     }
+    let mpc = mpc::run(out, &say)?;
     let bench = Bench {
         machine: machine(),
         quick: args.quick,
         round_cost,
         scaling,
+        mpc,
     };
     let md = markdown(&bench);
     write_output(out, "bench.json", &serde_json::to_string_pretty(&bench)?)?;
@@ -462,5 +468,7 @@ fn markdown(b: &Bench) -> String {
             x.time_ratio
         ));
     }
+    s.push('\n');
+    s.push_str(&mpc::markdown(&b.mpc));
     s
 }

@@ -74,7 +74,8 @@ pub enum Command {
   launch mpc --iterations-per-step 1      the real-time iteration: one outer iteration per step
   launch mpc my.toml --out out/my-mpc     a scenario file with [mpc] and [plant] (see launch scenario)")]
     Mpc(crate::mpc::MpcArgs),
-    /// Measures round cost against its floors and scaling over ring-n (bench.json).
+    /// Measures round cost against its floors, scaling over ring-n and the closed loop of
+    /// dual-arm-push (bench.json).
     #[command(after_help = "Examples:
   launch bench --quick                    ring-2, ring-4, ring-8; well under a minute
   launch bench --out out/bench            the full set")]

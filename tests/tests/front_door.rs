@@ -80,6 +80,7 @@ fn help_shows_an_example_for_every_subcommand() {
     for expected in [
         "run",
         "centralized",
+        "mpc",
         "bench",
         "compare",
         "clean",
