@@ -161,8 +161,8 @@ fn hierarchical_in_process(plan: &Plan) -> Result<ClosedLoopResult> {
     let kind = plan.coordination.method.local_kind();
     let transport = InProcess::new(&Problem::new(&plan.scenario), kind, local_options(kind))?;
     // The warm steps keep the method's proximal continuation: without it, dual-arm-push
-    // took as many outer iterations per warm step (7.05) and more rounds (65 against 57
-    // per step), to the same loop (2026-12-25, on 428dd9c).
+    // took as many outer iterations per warm step (7.05) and more rounds (67.3 against
+    // 58.1 on average), to the same loop (2026-12-25, on 428dd9c).
     let mut controller = Hierarchical::new(transport, plan.coordination);
     let options = ClosedLoopOptions {
         compare_centralized: true,
