@@ -314,13 +314,39 @@ impl ClosedLoopResult {
 
     /// The largest difference between two runs' applied feed-forward torques (N m).
     pub fn max_applied_torque_difference(&self, other: &Self) -> f64 {
-        self.steps
-            .iter()
-            .zip(&other.steps)
-            .flat_map(|(a, b)| a.applied_torques.iter().zip(&b.applied_torques))
-            .flat_map(|(a, b)| [(a[0] - b[0]).abs(), (a[1] - b[1]).abs()])
-            .fold(0.0, f64::max)
+        max_torque_difference(
+            self.steps.iter().map(|s| s.applied_torques.as_slice()),
+            other.steps.iter().map(|s| s.applied_torques.as_slice()),
+        )
     }
+}
+
+/// The largest difference (N m) between two loops' applied torques, step by step (per
+/// step, per arm).
+pub fn max_torque_difference<'a>(
+    a: impl Iterator<Item = &'a [[f64; 2]]>,
+    b: impl Iterator<Item = &'a [[f64; 2]]>,
+) -> f64 {
+    a.zip(b)
+        .flat_map(|(a, b)| a.iter().zip(b))
+        .flat_map(|(a, b)| [(a[0] - b[0]).abs(), (a[1] - b[1]).abs()])
+        .fold(0.0, f64::max)
+}
+
+/// Checks that `plan` holds a whole plan of `expected` finite numbers.
+pub(crate) fn check_plan(
+    controller: &dyn Controller,
+    plan: &StepPlan,
+    expected: usize,
+) -> Result<()> {
+    if plan.torques.len() != expected || plan.torques.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Invariant(format!(
+            "the {} controller's plan has {} numbers (expected {expected}) or a non-finite one",
+            controller.name(),
+            plan.torques.len()
+        )));
+    }
+    Ok(())
 }
 
 /// Runs the closed loop of docs/model.md "Receding horizon" on the scenario's plant with `controller` for
@@ -394,14 +420,7 @@ fn loop_step(
     })?;
     let solve_seconds = clock.elapsed().as_secs_f64();
     let arms = problem.arm_count();
-    if plan.torques.len() != arms * 2 * intervals || plan.torques.iter().any(|v| !v.is_finite()) {
-        return Err(Error::Invariant(format!(
-            "the {} controller's plan has {} numbers (expected {}) or a non-finite one",
-            controller.name(),
-            plan.torques.len(),
-            arms * 2 * intervals
-        )));
-    }
+    check_plan(controller, &plan, arms * 2 * intervals)?;
     let gap_to_centralized = if options.compare_centralized {
         let c = solve_centralized(&problem, Some(warm), &centralized::default_options())?;
         let reference = c.cost.total();

@@ -13,6 +13,7 @@ pub mod centralized;
 pub mod closed_loop;
 pub mod coordination;
 pub mod error;
+pub mod paced;
 pub mod report;
 pub mod resources;
 pub mod transport;

@@ -72,6 +72,7 @@ pub enum Command {
   launch mpc                              dual-arm-push, the scenario's 20 steps, into out/mpc
   launch mpc dual-arm --steps 40          another scenario, more steps
   launch mpc --iterations-per-step 1      the real-time iteration: one outer iteration per step
+  launch mpc --realtime                   paced by the wall clock: a late plan is not applied
   launch mpc my.toml --out out/my-mpc     a scenario file with [mpc] and [plant] (see launch scenario)")]
     Mpc(crate::mpc::MpcArgs),
     /// Measures round cost against its floors, scaling over ring-n and the closed loop of

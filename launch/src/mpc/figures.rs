@@ -12,11 +12,11 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+use super::report::StepRow;
 use crate::figures::{
     colour, draw_legend, drawing, limit_line, padded, register_font, render, tick_format, Figure,
     FONT,
 };
-use coordinator::closed_loop::StepReport;
 
 /// Light shading of the pushes' spans.
 const PUSH_SHADE: RGBColor = RGBColor(255, 200, 120);
@@ -48,9 +48,9 @@ pub(crate) fn mark_pushes<'a, DB: DrawingBackend + 'a>(
 #[derive(Debug)]
 pub struct StepData<'a> {
     /// The hierarchical loop's steps.
-    pub hierarchical: &'a [StepReport],
+    pub hierarchical: &'a [StepRow],
     /// The centralised loop's steps.
-    pub centralized: &'a [StepReport],
+    pub centralized: &'a [StepRow],
     /// The deadline `T` (s).
     pub interval: f64,
     /// Title prefix: scenario and method.
@@ -72,7 +72,7 @@ struct PerStep<'a> {
     name: &'static str,
     what: &'static str,
     y_desc: &'static str,
-    value: fn(&StepReport) -> f64,
+    value: fn(&StepRow) -> Option<f64>,
     limit: Option<(f64, String)>,
 }
 
@@ -83,7 +83,7 @@ impl<'a> PerStep<'a> {
             name: "solve_times",
             what: "solve time per step",
             y_desc: "solve time (ms)",
-            value: |s| 1e3 * s.solve_seconds,
+            value: |s| s.solve_seconds.map(|t| 1e3 * t),
             limit: Some((
                 1e3 * data.interval,
                 format!("deadline T = {} ms", 1e3 * data.interval),
@@ -97,7 +97,7 @@ impl<'a> PerStep<'a> {
             name: "iterations",
             what: "iterations per step",
             y_desc: "outer iterations",
-            value: |s| s.iterations as f64,
+            value: |s| s.iterations.map(|i| i as f64),
             limit: None,
         }
     }
@@ -120,7 +120,7 @@ impl Figure for PerStep<'_> {
         ];
         let values = series
             .iter()
-            .flat_map(|(_, _, steps)| steps.iter().map(self.value))
+            .flat_map(|(_, _, steps)| steps.iter().filter_map(self.value))
             .chain(self.limit.as_ref().map(|l| l.0))
             .chain([0.0]);
         let (lo, hi) = padded(values, 0.35);
@@ -149,7 +149,7 @@ impl Figure for PerStep<'_> {
         for (label, c, steps) in series {
             let points: Vec<(f64, f64)> = steps
                 .iter()
-                .map(|s| (s.k as f64, (self.value)(s)))
+                .filter_map(|s| Some((s.k as f64, (self.value)(s)?)))
                 .collect();
             chart
                 .draw_series(LineSeries::new(points.clone(), c.stroke_width(2)))

@@ -5,6 +5,8 @@
 //! (same pushes, same noise), the reference that the hierarchical loop is measured
 //! against: per step the gap of `J_k` to a centralised solve from the same measured
 //! state, over the loop `J_cl` and the largest difference of the applied torques.
+//! `--realtime` paces the hierarchical loop by the wall clock instead
+//! ([`coordinator::paced`]); the centralised loop beside it stays lockstep.
 //!
 //! Writes `mpc.json` ([`report`]), `mpc.csv` and the figures ([`outputs`]) and prints
 //! the summary.
@@ -31,7 +33,8 @@ use subsystem_node::model::Problem;
 use subsystem_node::scenario::Scenario;
 
 use crate::common::{load_scenario, prepare_output_dir, write_output};
-use report::MpcReport;
+use coordinator::paced::{run_paced_loop, PacedResult};
+use report::{LoopRun, MpcReport};
 
 /// Where the subsystems of the hierarchical loop run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -67,6 +70,15 @@ pub struct MpcArgs {
     /// Where the subsystems run.
     #[arg(long, value_enum, default_value_t = MpcTransport::InProcess)]
     pub transport: MpcTransport,
+    /// Pace the plant by the wall clock, one T per step: a plan that misses its deadline
+    /// is not applied (the plant applies the most recent plan's next interval and counts
+    /// a miss).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Testing only: with --realtime, pace by this period (s) instead of T, for example
+    /// one shorter than any solve, so that every step misses.
+    #[arg(long, hide = true, requires = "realtime")]
+    pub pace_period: Option<f64>,
     /// Output folder for mpc.json, mpc.csv and the figures.
     #[arg(long, default_value = "out/mpc")]
     pub out: PathBuf,
@@ -95,6 +107,9 @@ impl MpcArgs {
             }
             other => other.into(),
         })?;
+        if let Some(p) = self.pace_period {
+            subsystem_node::app::seconds("pace-period", p)?;
+        }
         let coordination = self.coordination.options();
         coordination.validate()?;
         Ok(Plan {
@@ -111,8 +126,15 @@ pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
     coordinator::machine::guard(&plan.scenario, &plan.coordination, Placement::InProcess, 0)?;
     prepare_output_dir(&args.out)?;
     let clock = Instant::now();
-    let hierarchical = match args.transport {
-        MpcTransport::InProcess => hierarchical_in_process(&plan)?,
+    let paced_period = args
+        .realtime
+        .then(|| args.pace_period.unwrap_or(plan.scenario.horizon.interval));
+    let ran = match args.transport {
+        MpcTransport::InProcess => hierarchical_in_process(&plan, paced_period)?,
+    };
+    let hierarchical = match &ran {
+        Ran::Lockstep(r) => LoopRun::lockstep(r),
+        Ran::Paced(r) => LoopRun::paced(r),
     };
     let centralized = run_closed_loop(
         &plan.scenario,
@@ -124,6 +146,7 @@ pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
         },
     )
     .context("the centralised loop")?;
+    let centralized = LoopRun::lockstep(&centralized);
     let mut report = MpcReport::new(
         &plan.scenario,
         plan.coordination.method.command_line(),
@@ -156,19 +179,34 @@ pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
     })
 }
 
-/// The hierarchical loop with every subsystem in this process.
-fn hierarchical_in_process(plan: &Plan) -> Result<ClosedLoopResult> {
+/// How the hierarchical loop ran.
+#[derive(Debug)]
+enum Ran {
+    Lockstep(ClosedLoopResult),
+    Paced(PacedResult),
+}
+
+/// The hierarchical loop with every subsystem in this process: lockstep, or paced by
+/// the wall clock with `paced` (s).
+fn hierarchical_in_process(plan: &Plan, paced: Option<f64>) -> Result<Ran> {
     let kind = plan.coordination.method.local_kind();
     let transport = InProcess::new(&Problem::new(&plan.scenario), kind, local_options(kind))?;
     // The warm steps keep the method's proximal continuation: without it, dual-arm-push
     // took as many outer iterations per warm step (7.05) and more rounds (67.3 against
     // 58.1 on average), to the same loop (2026-12-25, on 428dd9c).
     let mut controller = Hierarchical::new(transport, plan.coordination);
+    if let Some(period) = paced {
+        let r = run_paced_loop(&plan.scenario, &mut controller, &plan.loop_options, period)
+            .context("the paced hierarchical loop")?;
+        return Ok(Ran::Paced(r));
+    }
     let options = ClosedLoopOptions {
         compare_centralized: true,
         ..plan.loop_options
     };
-    run_closed_loop(&plan.scenario, &mut controller, &options).context("the hierarchical loop")
+    let r = run_closed_loop(&plan.scenario, &mut controller, &options)
+        .context("the hierarchical loop")?;
+    Ok(Ran::Lockstep(r))
 }
 
 fn print_summary(r: &MpcReport<'_>, files: &[PathBuf]) {
@@ -217,20 +255,28 @@ fn print_summary(r: &MpcReport<'_>, files: &[PathBuf]) {
             ms(t.median),
             ms(t.p95),
             ms(t.max),
-            ms(r.steps[0].solve_seconds)
+            r.steps[0].solve_seconds.map_or("-".into(), ms)
         );
     }
     if let (Some(mean), Some(max)) = (r.warm_steps.mean_iterations, r.warm_steps.max_iterations) {
         println!(
             "iterations      {mean:.2} per warm step (at most {max}); step 0 {}",
-            r.steps[0].iterations
+            r.steps[0].iterations.map_or("-".into(), |i| i.to_string())
         );
     }
-    println!(
-        "deadline misses {} of {} (solve longer than T)",
-        r.deadline_misses,
-        r.steps.len()
-    );
+    match &r.realtime {
+        Some(p) => println!(
+            "deadline misses {} of {} (paced by {} s; a late plan is not applied)",
+            r.deadline_misses,
+            r.steps.len(),
+            p.period
+        ),
+        None => println!(
+            "deadline misses {} of {} (solve longer than T)",
+            r.deadline_misses,
+            r.steps.len()
+        ),
+    }
     println!(
         "J_cl            hierarchical {:.12}, centralised {:.12} (relative gap {:.3e})",
         r.closed_loop_cost, r.centralized_closed_loop_cost, r.closed_loop_cost_gap

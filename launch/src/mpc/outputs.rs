@@ -12,13 +12,14 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
-use coordinator::closed_loop::{ClosedLoopResult, StepReport};
 use subsystem_node::model::{reference_at, Problem};
 use subsystem_node::scenario::Scenario;
 
 use crate::common::write_output;
 use crate::figures::{self, FigureData};
 use crate::outputs::{num, trajectory_csv};
+
+use super::report::{LoopRun, StepRow};
 
 /// What the files show.
 #[derive(Debug)]
@@ -28,9 +29,9 @@ pub struct LoopPair<'a> {
     /// The method's name, for titles and legends.
     pub method: &'a str,
     /// The hierarchical loop.
-    pub hierarchical: &'a ClosedLoopResult,
+    pub hierarchical: &'a LoopRun<'a>,
     /// The centralised loop beside it.
-    pub centralized: &'a ClosedLoopResult,
+    pub centralized: &'a LoopRun<'a>,
 }
 
 /// Writes every file but `mpc.json` (whose path is `json`, listed first) into `dir`;
@@ -43,11 +44,11 @@ pub fn write_all(pair: &LoopPair<'_>, json: PathBuf, dir: &Path) -> Result<Vec<P
         ("closed_loop.csv", pair.hierarchical),
         ("centralized_closed_loop.csv", pair.centralized),
     ] {
-        let ff = applied_per_arm(&r.steps, problem.arm_count());
+        let ff = applied_per_arm(&r.rows, problem.arm_count());
         files.push(write_output(
             dir,
             name,
-            &trajectory_csv(&problem, &r.trajectory, &ff),
+            &trajectory_csv(&problem, r.trajectory, &ff),
         )?);
     }
     let pushes: Vec<(f64, f64)> = pair
@@ -66,8 +67,8 @@ pub fn write_all(pair: &LoopPair<'_>, json: PathBuf, dir: &Path) -> Result<Vec<P
         .collect();
     let title = format!("{} · closed loop · {}", pair.scenario.name, pair.method);
     let data = FigureData {
-        solution: &pair.hierarchical.trajectory,
-        centralized: Some(&pair.centralized.trajectory),
+        solution: pair.hierarchical.trajectory,
+        centralized: Some(pair.centralized.trajectory),
         history: &[],
         tolerance: None,
         position_reference: (problem.position_weight > 0.0).then_some(reference.as_slice()),
@@ -77,8 +78,8 @@ pub fn write_all(pair: &LoopPair<'_>, json: PathBuf, dir: &Path) -> Result<Vec<P
     files.extend(figures::write_all(&data, dir)?);
     files.extend(super::figures::write_all(
         &super::figures::StepData {
-            hierarchical: &pair.hierarchical.steps,
-            centralized: &pair.centralized.steps,
+            hierarchical: &pair.hierarchical.rows,
+            centralized: &pair.centralized.rows,
             interval: pair.scenario.horizon.interval,
             title,
         },
@@ -89,7 +90,7 @@ pub fn write_all(pair: &LoopPair<'_>, json: PathBuf, dir: &Path) -> Result<Vec<P
 }
 
 /// Per arm, the feed-forward torque applied at every step.
-fn applied_per_arm(steps: &[StepReport], arms: usize) -> Vec<Vec<[f64; 2]>> {
+fn applied_per_arm(steps: &[StepRow], arms: usize) -> Vec<Vec<[f64; 2]>> {
     (0..arms)
         .map(|a| {
             steps
@@ -129,15 +130,30 @@ fn steps_csv(pair: &LoopPair<'_>) -> String {
     let arms = pair.scenario.arms.len();
     let mut out = steps_header(arms);
     out.push('\n');
-    for (h, c) in pair.hierarchical.steps.iter().zip(&pair.centralized.steps) {
+    for (h, c) in pair.hierarchical.rows.iter().zip(&pair.centralized.rows) {
         let _ = write!(out, "{},", h.k);
         num(&mut out, h.t);
         for s in [h, c] {
-            let _ = write!(out, ",{},{},", s.iterations, s.rounds);
-            num(&mut out, s.solve_seconds);
-            let status = serde_json::to_value(s.status).unwrap_or_default();
-            let _ = write!(out, ",{},", status.as_str().unwrap_or("unknown"));
-            num(&mut out, s.step_cost);
+            out.push(',');
+            if let Some(i) = s.iterations {
+                let _ = write!(out, "{i}");
+            }
+            out.push(',');
+            if let Some(r) = s.rounds {
+                let _ = write!(out, "{r}");
+            }
+            out.push(',');
+            if let Some(t) = s.solve_seconds {
+                num(&mut out, t);
+            }
+            out.push(',');
+            if let Some(status) = s.status.and_then(|x| serde_json::to_value(x).ok()) {
+                out.push_str(status.as_str().unwrap_or("unknown"));
+            }
+            out.push(',');
+            if let Some(j) = s.step_cost {
+                num(&mut out, j);
+            }
             let _ = write!(out, ",{}", s.deadline_met);
             if std::ptr::eq(s, h) {
                 out.push(',');
