@@ -1,7 +1,7 @@
 //! The `mpc` section of `launch bench`: the closed loop of `dual-arm-push` (its 20 steps)
 //! by spawning `launch mpc` (this executable) and reading its `mpc.json`; converged, and
 //! as the real-time iteration (one outer iteration per step) against the converged
-//! centralised loop.
+//! centralised loop, and paced by the wall clock over 50 steps (`--realtime`).
 
 use std::path::Path;
 use std::process::Command;
@@ -45,7 +45,14 @@ pub struct MpcBench {
     rti_closed_loop_cost_gap: f64,
     rti_max_applied_torque_difference: f64,
     rti_warm_solve_median: f64,
+    /// Paced by the wall clock (`--realtime`, one `T` per step) over
+    /// [`REALTIME_STEPS`] steps: steps whose plan missed its deadline.
+    realtime_steps: usize,
+    realtime_misses: u64,
 }
+
+/// Steps of the paced run.
+const REALTIME_STEPS: usize = 50;
 
 fn launch_mpc(out: &Path, case: &str, args: &[&str]) -> Result<Value> {
     let exe = std::env::current_exe().context("finding the launch executable")?;
@@ -80,6 +87,11 @@ pub fn run(out: &Path, say: &dyn Fn(&str)) -> Result<MpcBench> {
         "{SCENARIO}: the real-time iteration, one outer iteration per step"
     ));
     let rti = launch_mpc(out, "mpc-rti", &["--iterations-per-step", "1"])?;
+    say(&format!(
+        "{SCENARIO}: paced by the wall clock over {REALTIME_STEPS} steps"
+    ));
+    let steps = REALTIME_STEPS.to_string();
+    let paced = launch_mpc(out, "mpc-realtime", &["--realtime", "--steps", &steps])?;
     let warm = &r["warm_steps"];
     let first = &r["steps"][0];
     Ok(MpcBench {
@@ -102,6 +114,8 @@ pub fn run(out: &Path, say: &dyn Fn(&str)) -> Result<MpcBench> {
         rti_closed_loop_cost_gap: number(&rti["closed_loop_cost_gap"]),
         rti_max_applied_torque_difference: number(&rti["max_applied_torque_difference"]),
         rti_warm_solve_median: number(&rti["warm_steps"]["solve_seconds"]["median"]),
+        realtime_steps: REALTIME_STEPS,
+        realtime_misses: paced["deadline_misses"].as_u64().unwrap_or(0),
     })
 }
 
@@ -114,7 +128,8 @@ pub fn markdown(m: &MpcBench) -> String {
          misses. J_cl {:.9} hierarchical, {:.9} centralised (relative gap {:.1e}), applied torques \
          within {:.1e} N m. Real-time iteration (1 outer iteration per step): J_cl {:.9}, {:.2e} \
          relative to the converged centralised loop, applied torques within {:.2e} N m, warm steps \
-         {} at the median.\n\n",
+         {} at the median. Paced by the wall clock (--realtime) over {} steps: {} deadline \
+         misses.\n\n",
         m.scenario,
         m.steps,
         m.transport,
@@ -134,5 +149,7 @@ pub fn markdown(m: &MpcBench) -> String {
         m.rti_closed_loop_cost_gap,
         m.rti_max_applied_torque_difference,
         ms(m.rti_warm_solve_median),
+        m.realtime_steps,
+        m.realtime_misses,
     )
 }
