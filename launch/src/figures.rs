@@ -33,7 +33,7 @@ use crate::common::write_output;
 
 /// Width of every figure (px).
 pub const WIDTH: u32 = 800;
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 /// The family name inside the embedded font file.
 const FONT_FAMILY: &str = "DejaVu Sans";
 static FONT_BYTES: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
@@ -55,11 +55,11 @@ const PALETTE: [RGBColor; 10] = [
 /// line styles only.
 const LEGEND_ARMS: usize = 8;
 
-fn colour(i: usize) -> RGBColor {
+pub(crate) fn colour(i: usize) -> RGBColor {
     PALETTE[i % PALETTE.len()]
 }
 
-fn register_font() -> Result<()> {
+pub(crate) fn register_font() -> Result<()> {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {
@@ -69,7 +69,7 @@ fn register_font() -> Result<()> {
     result
 }
 
-fn drawing<E: std::fmt::Display>(e: E) -> anyhow::Error {
+pub(crate) fn drawing<E: std::fmt::Display>(e: E) -> anyhow::Error {
     anyhow!("drawing failed: {e}")
 }
 
@@ -88,16 +88,19 @@ pub struct FigureData<'a> {
     pub position_reference: Option<&'a [[f64; 2]]>,
     /// Title prefix: scenario and method.
     pub title: String,
+    /// Time spans `(start, end)` (s) of pushes on the load, shaded in the panels over
+    /// time (a closed loop's; none for one horizon).
+    pub pushes: &'a [(f64, f64)],
 }
 
 /// One figure, drawable on any backend.
-trait Figure {
+pub(crate) trait Figure {
     /// The file name (without extension) and the height in pixels.
     fn file(&self) -> (&'static str, u32);
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<()>;
 }
 
-fn render<F: Figure>(figure: &F, dir: &Path) -> Result<Vec<PathBuf>> {
+pub(crate) fn render<F: Figure>(figure: &F, dir: &Path) -> Result<Vec<PathBuf>> {
     let (name, height) = figure.file();
     let size = (WIDTH, height);
     let mut svg_text = String::new();
@@ -201,7 +204,7 @@ pub fn write_all(data: &FigureData<'_>, dir: &Path) -> Result<Vec<PathBuf>> {
 
 /// Range of `values` with a margin, never empty; `headroom` (a fraction of the span)
 /// above it leaves the legend room in the upper right.
-fn padded(values: impl Iterator<Item = f64>, headroom: f64) -> (f64, f64) {
+pub(crate) fn padded(values: impl Iterator<Item = f64>, headroom: f64) -> (f64, f64) {
     let (lo, hi) = values
         .filter(|v| v.is_finite())
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
@@ -215,7 +218,7 @@ fn padded(values: impl Iterator<Item = f64>, headroom: f64) -> (f64, f64) {
 }
 
 /// Tick labels for an axis over `range`: as many decimals as its span needs, no "-0".
-fn tick_format(range: (f64, f64)) -> impl Fn(&f64) -> String {
+pub(crate) fn tick_format(range: (f64, f64)) -> impl Fn(&f64) -> String {
     let span = (range.1 - range.0).abs().max(1e-300);
     let decimals = ((-span.log10()).ceil() + 1.0).clamp(0.0, 12.0) as usize;
     move |v: &f64| {
@@ -334,6 +337,14 @@ fn line_styles_legend<'a, DB: DrawingBackend + 'a>(
                 DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, dashed_style(grey))
             });
     }
+    draw_legend(chart)?;
+    Ok(())
+}
+
+/// The legend of `chart`'s labelled series, in its upper right corner.
+pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+) -> Result<()> {
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)
@@ -341,7 +352,29 @@ fn line_styles_legend<'a, DB: DrawingBackend + 'a>(
         .border_style(BLACK)
         .label_font((FONT, 15))
         .draw()
-        .map_err(drawing)?;
+        .map_err(drawing)
+}
+
+/// A black dashed horizontal line at `y` over `x`, labelled for the legend (a
+/// tolerance, a deadline).
+pub(crate) fn limit_line<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    x: (f64, f64),
+    y: f64,
+    label: String,
+) -> Result<()> {
+    chart
+        .draw_series(DashedLineSeries::new(
+            vec![(x.0, y), (x.1, y)],
+            8,
+            5,
+            BLACK.stroke_width(2),
+        ))
+        .map_err(drawing)?
+        .label(label)
+        .legend(|(x, y)| {
+            DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, BLACK.stroke_width(2))
+        });
     Ok(())
 }
 
@@ -384,7 +417,7 @@ impl Figure for TimePanels<'_> {
                 mine.len() + 2
             } else {
                 2
-            };
+            } + usize::from(!d.pushes.is_empty());
             let headroom = if joint == 0 {
                 0.09 * legend_rows as f64
             } else {
@@ -393,6 +426,7 @@ impl Figure for TimePanels<'_> {
             let (lo, hi) = padded(all, headroom);
             let y_desc = format!("{}{} ({})", self.symbol, ["₁", "₂"][joint], self.unit);
             let mut chart = time_chart(panel, t_end, (lo, hi), 70, &y_desc)?;
+            crate::mpc::figures::mark_pushes(&mut chart, d.pushes, (lo, hi))?;
             for (a, arm) in mine.iter().enumerate() {
                 chart
                     .draw_series(LineSeries::new(
@@ -520,27 +554,14 @@ impl Figure for Convergence<'_> {
                 .map_err(drawing)?;
         }
         if let Some(tol) = d.tolerance.filter(|t| positive(*t)) {
-            chart
-                .draw_series(DashedLineSeries::new(
-                    vec![(0.5, tol.log10()), (last as f64 + 0.5, tol.log10())],
-                    8,
-                    5,
-                    BLACK.stroke_width(2),
-                ))
-                .map_err(drawing)?
-                .label(format!("tolerance {tol:.0e}"))
-                .legend(|(x, y)| {
-                    DashedPathElement::new(vec![(x, y), (x + 20, y)], 5, 3, BLACK.stroke_width(2))
-                });
+            limit_line(
+                &mut chart,
+                (0.5, last as f64 + 0.5),
+                tol.log10(),
+                format!("tolerance {tol:.0e}"),
+            )?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 15))
-            .draw()
-            .map_err(drawing)?;
+        draw_legend(&mut chart)?;
         Ok(())
     }
 }
@@ -680,14 +701,7 @@ impl Figure for Load<'_> {
                 .label("end")
                 .legend(|(x, y)| Cross::new((x + 10, y), 5, BLACK.stroke_width(2)));
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK)
-            .label_font((FONT, 15))
-            .draw()
-            .map_err(drawing)?;
+        draw_legend(&mut chart)?;
 
         self.force_error(&bottom, &sols)
     }
@@ -710,6 +724,7 @@ impl Load<'_> {
         );
         let y_desc = "force error f_ext − f_m (N)";
         let mut chart = time_chart(bottom, t_end, (f0, f1), 80, y_desc)?;
+        crate::mpc::figures::mark_pushes(&mut chart, d.pushes, (f0, f1))?;
         for (k, name) in ["x", "y"].into_iter().enumerate() {
             let c = colour(k + 2);
             let f = &d.solution.force_error;
