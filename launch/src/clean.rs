@@ -6,13 +6,14 @@
 //! ([`protocol::ipc::run_of_file_name`]). A run with a live process is never touched
 //! ([`protocol::ipc::remove_run_leftovers`] refuses it), and files younger than
 //! `--min-age-seconds` are skipped so that a run that is just starting up (whose first
-//! files exist before its first iceoryx2 node does) is safe.
+//! files exist before its first iceoryx2 node does) is safe. `--dry-run` lists what would
+//! be removed and which runs are alive, and touches nothing (not even a dead node's files).
 
 use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use protocol::ipc::{all_leftovers, remove_run_leftovers};
+use protocol::ipc::{all_leftovers, count_live_nodes, remove_run_leftovers};
 use protocol::{LinkError, RunId};
 
 /// Arguments of `launch clean`.
@@ -48,6 +49,20 @@ pub fn run(args: CleanArgs, quiet: bool) -> Result<ExitCode> {
             continue;
         }
         if args.dry_run {
+            // Lists the run's iceoryx2 nodes without reaping the dead ones.
+            let alive = count_live_nodes(&left.run);
+            if alive > 0 {
+                live += 1;
+                if !quiet {
+                    println!(
+                        "run {}: {alive} process(es) still alive, would be left alone",
+                        left.run
+                    );
+                }
+                continue;
+            }
+            runs += 1;
+            removed += left.paths.len();
             if !quiet {
                 for p in &left.paths {
                     println!("would remove {} (run {})", p.display(), left.run);
@@ -76,8 +91,13 @@ pub fn run(args: CleanArgs, quiet: bool) -> Result<ExitCode> {
         }
     }
     if !quiet {
+        let removed_or_not = if args.dry_run {
+            "would remove"
+        } else {
+            "removed"
+        };
         println!(
-            "removed {removed} file(s) of {runs} dead run(s); {live} live run(s) and {young} run(s) younger than {} s left alone",
+            "{removed_or_not} {removed} file(s) of {runs} dead run(s); {live} live run(s) and {young} run(s) younger than {} s left alone",
             min_age.as_secs_f64()
         );
     }

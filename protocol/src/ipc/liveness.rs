@@ -42,6 +42,11 @@ impl Scan {
     pub(super) fn found_dead(&self, name: &str) -> bool {
         self.dead.iter().any(|(n, _)| n == name)
     }
+
+    /// Whether a node of this name belongs to a live process.
+    pub(super) fn found_alive(&self, name: &str) -> bool {
+        self.alive.iter().any(|(n, _)| n == name)
+    }
 }
 
 fn node_pid(view: &impl NodeView) -> u32 {
@@ -57,9 +62,18 @@ fn node_name(view: &impl NodeView) -> Option<String> {
         .map(|d| d.name().as_str().to_owned())
 }
 
-/// Whether a process with this pid exists on this host.
+/// Whether a process with this pid runs on this host: it exists and is not a zombie. A
+/// process that died stays a zombie until its parent reaps it (`launch` may take up to a
+/// second to); taken for alive, a SIGKILLed coordinator went unnoticed by its nodes that long.
 fn process_alive(pid: u32) -> bool {
-    std::path::Path::new(&format!("/proc/{pid}")).exists()
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    // The state follows the command name, which is in parentheses and may contain any byte.
+    let state = stat
+        .rfind(')')
+        .and_then(|end| stat[end + 1..].trim_start().chars().next());
+    !matches!(state, Some('Z' | 'X') | None)
 }
 
 /// Lists the run's iceoryx2 nodes (`config` is the run's) and removes the stale resources
@@ -134,4 +148,21 @@ pub fn live_nodes(run: &RunId) -> Vec<String> {
         .into_iter()
         .map(|(n, _)| n)
         .collect()
+}
+
+/// How many iceoryx2 nodes of the run belong to live processes, found without removing
+/// anything (a dry run; [`live_nodes`] reaps the dead first).
+pub fn count_live_nodes(run: &RunId) -> usize {
+    logging::install(None);
+    let mut alive = 0;
+    let listed = Node::<Svc>::list(&run_config(run), |state| {
+        if let NodeState::Alive(_) = state {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        warn!(error = ?e, "could not list iceoryx2 nodes");
+    }
+    alive
 }

@@ -50,7 +50,7 @@ pub use cleanup::{
 pub use coordinator::{
     CoordinatorLink, CoordinatorOptions, NodeSpec, OnDeath, ReceivedResponse, RoundOutcome,
 };
-pub use liveness::live_nodes;
+pub use liveness::{count_live_nodes, live_nodes};
 pub use node::{NodeEvent, NodeLink, NodeOptions, ReceivedPrediction};
 
 #[cfg(doc)]

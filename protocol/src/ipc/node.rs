@@ -346,12 +346,14 @@ impl Wait for NodeWait<'_> {
     }
 
     fn woke(&mut self, wake: &Wake) -> Result<Option<()>, ProtocolError> {
-        // The coordinator's notifiers are the only others on the node's listeners.
-        let died = wake.notifier_died
-            || wake
-                .scan
-                .as_ref()
-                .is_some_and(|scan| scan.found_dead(COORDINATOR_NODE_NAME));
+        // A dead-notifier event is a hint, not proof: any process that can open the
+        // service may send that event id. The scan it triggered decides: the coordinator
+        // is dead if it is listed dead, or, after such an event (whoever reaped it first
+        // sends one), if it is no longer listed alive.
+        let died = wake.scan.as_ref().is_some_and(|scan| {
+            scan.found_dead(COORDINATOR_NODE_NAME)
+                || (wake.notifier_died && !scan.found_alive(COORDINATOR_NODE_NAME))
+        });
         if died {
             // The node's process reports it (its service ends with that error).
             debug!(subsystem = %self.subsystem, "coordinator died");
