@@ -203,7 +203,8 @@ impl Iceoryx2Transport {
             return Err(transport_error(
                 dead,
                 format!(
-                    "node process died during round {round} (restarted {used} time(s) already, the limit)"
+                    "node process died during round {round} and its restarts are exhausted ({used} of {} used)",
+                    policy.max_per_node
                 ),
             ));
         }
@@ -242,7 +243,9 @@ impl Iceoryx2Transport {
                     .wait_responses_from(replay, &[dead], Instant::now() + self.round_timeout)
                     .map_err(|e| transport_error(dead, format!("replaying its last solve: {e}")))?
                 {
-                    RoundOutcome::Complete(_) => debug!(subsystem = %dead, "last solve replayed"),
+                    RoundOutcome::Complete(_) => {
+                        info!(subsystem = %dead, round, replayed = replay, "last solve replayed to the replacement")
+                    }
                     RoundOutcome::NodesDied { .. } => {
                         return self.recover(dead, round, current);
                     }
