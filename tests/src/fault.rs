@@ -7,13 +7,15 @@
 //! `launch node`) contains none of it. Tests start it through `launch run` with
 //! `ARMADA_NODE_PROGRAM` naming this binary.
 //!
-//! `ARMADA_FAULT` is a comma-separated list of `<subsystem>=<fault>`; a node applies only
-//! the entries of its own subsystem, and none at all when its incarnation
-//! (`ARMADA_INCARNATION`, set by `launch run --restart` on a respawned node) is above 0, so
-//! a restarted node behaves. `K` is the coordinator's round number (from 1):
+//! `ARMADA_FAULT` is a comma-separated list of `<subsystem>=<fault>` or
+//! `<subsystem>@<N>=<fault>`; a node applies only the entries of its own subsystem and its
+//! own incarnation (`ARMADA_INCARNATION`, set by `launch run --restart` on a respawned
+//! node): `N`, 0 when not given, so a restarted node behaves unless an entry names its
+//! incarnation. `K` is the coordinator's round number (from 1):
 //!
 //! | fault | what the node does |
 //! |---|---|
+//! | `crash-before-node` | aborts before it creates its iceoryx2 node (only its pipes tell) |
 //! | `crash-after-register` | aborts (no cleanup, like SIGKILL) right after registering |
 //! | `crash-in-setup` | aborts on receiving `Setup`, before it answers `Ready` |
 //! | `pause-in-setup:MS` | sleeps `MS` milliseconds on receiving `Setup`, before it sets up |
@@ -65,6 +67,8 @@ pub enum Fault {
 /// The faults of one node.
 #[derive(Debug, Default, Clone)]
 pub struct Faults {
+    /// Abort before creating the iceoryx2 node.
+    pub crash_before_node: bool,
     /// Abort right after registering.
     pub crash_after_register: bool,
     /// Abort on `Setup`.
@@ -79,21 +83,27 @@ pub struct Faults {
 }
 
 impl Faults {
-    /// The faults `spec` (the value of `ARMADA_FAULT`) gives `id`; none for a restarted
-    /// node (`incarnation` above 0).
+    /// The faults `spec` (the value of `ARMADA_FAULT`) gives `id` in its `incarnation`
+    /// (0 for the first process, `n` for its `n`-th restart).
     pub fn parse(spec: &str, id: SubsystemId, incarnation: u32) -> Result<Self> {
         let mut faults = Self::default();
-        if incarnation > 0 {
-            return Ok(faults);
-        }
         for entry in spec.split(',').map(str::trim).filter(|e| !e.is_empty()) {
             let (who, what) = entry
                 .split_once('=')
                 .with_context(|| format!("{VAR}: entry {entry:?} is not <subsystem>=<fault>"))?;
+            let (who, wanted) = match who.split_once('@') {
+                Some((who, n)) => (
+                    who,
+                    n.parse::<u32>().with_context(|| {
+                        format!("{VAR}: incarnation {n:?} of {entry:?} is not a number")
+                    })?,
+                ),
+                None => (who, 0),
+            };
             let who: SubsystemId = who
                 .parse()
                 .with_context(|| format!("{VAR}: entry {entry:?}"))?;
-            if who != id {
+            if who != id || wanted != incarnation {
                 continue;
             }
             let (name, round) = match what.split_once(':') {
@@ -112,6 +122,7 @@ impl Faults {
                 ))
             };
             match name {
+                "crash-before-node" => faults.crash_before_node = true,
                 "crash-after-register" => faults.crash_after_register = true,
                 "crash-in-setup" => faults.crash_in_setup = true,
                 "pause-in-setup" => {
@@ -136,7 +147,8 @@ impl Faults {
 
     /// Whether any fault is set.
     pub fn any(&self) -> bool {
-        self.crash_after_register
+        self.crash_before_node
+            || self.crash_after_register
             || self.crash_in_setup
             || self.pause_in_setup.is_some()
             || self.ignore_sigterm

@@ -1,84 +1,27 @@
-//! Reliability with the real binaries: nodes that crash, hang, ignore SIGTERM, send garbage
-//! or a foreign nonce (`ARMADA_FAULT`, read by the test build of the node,
-//! `armada-fault-node`, see `armada_tests::fault`), a run id already in use, a run SIGKILLed as a whole, `launch clean`, and
-//! `launch run --restart`.
+//! Reliability with the real binaries: nodes that crash (also before they create their
+//! iceoryx2 node), hang, ignore SIGTERM, send garbage or a foreign nonce (`ARMADA_FAULT`,
+//! read by the test build of the node, `armada-fault-node`, see `armada_tests::fault`), a
+//! dead coordinator, a run id already in use, a run SIGKILLed as a whole and `launch clean`.
+//! Restarts are in `restarts.rs`, isolation and access in `isolation.rs`.
 //!
 //! Every wait has a deadline; the [`Fixture`] kills children on drop and removes the runs'
 //! shared memory.
 
 mod util;
 
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
-use util::{fresh_run, logged_run, result, Fixture};
+use util::runs::{
+    assert_clean, assert_line, assert_undisturbed_cost, error_line, faulty_launch,
+    kill_a_run_mid_way, LONG,
+};
+use util::{fresh_run, result, Fixture};
 
-const LONG: Duration = Duration::from_secs(60);
 /// What a user is promised: a dead node is noticed within this.
 const DETECTION: Duration = Duration::from_secs(1);
-
-/// `launch run dual-arm` with `ARMADA_FAULT=fault` (and `extra` environment); returns the
-/// fixture index after it finished, with its exit code.
-fn faulty_launch(
-    fx: &mut Fixture,
-    out: &Path,
-    fault: &str,
-    args: &[&str],
-    extra: &[(&str, &str)],
-) -> (usize, Option<i32>) {
-    let mut env = vec![("ARMADA_FAULT", fault)];
-    env.extend_from_slice(extra);
-    let mut all = vec!["dual-arm"];
-    all.extend_from_slice(args);
-    let i = fx.launch_run("launch", &all, out, &env);
-    let status = fx
-        .proc(i)
-        .wait_timeout(LONG)
-        .unwrap_or_else(|| panic!("launch with {fault} did not finish within {LONG:?}"));
-    (i, status.code())
-}
-
-/// The launcher removed everything of its run.
-fn assert_clean(fx: &mut Fixture, i: usize) {
-    let out = fx.proc(i).output();
-    let run = logged_run(&out).expect("launch logs its run id");
-    fx.track_run(&run);
-    let left = protocol::ipc::run_leftovers(&run).expect("list leftovers");
-    assert!(left.is_empty(), "shared memory left behind: {left:?}");
-    assert!(!out.contains("panicked at"), "a process panicked:\n{out}");
-}
-
-fn error_line(fx: &mut Fixture, i: usize, needle: &str) -> String {
-    fx.proc(i)
-        .line(needle)
-        .unwrap_or_else(|| panic!("no line with {needle:?}"))
-}
-
-fn cost(dir: &Path) -> f64 {
-    result(dir)["cost"].as_f64().expect("cost")
-}
-
-/// J of the undisturbed run (in-process: same loop, same numbers).
-fn reference_cost(fx: &mut Fixture) -> f64 {
-    let out = fx.temp_dir("reference");
-    let i = fx.launch_run(
-        "reference",
-        &["dual-arm", "--transport", "in-process"],
-        &out,
-        &[],
-    );
-    let status = fx
-        .proc(i)
-        .wait_timeout(LONG)
-        .expect("reference run finishes");
-    assert_eq!(status.code(), Some(0));
-    cost(&out)
-}
-
-fn relative(a: f64, b: f64) -> f64 {
-    (a - b).abs() / b.abs().max(1.0)
-}
+/// What the test of a dead coordinator allows its nodes (measured 0.03-0.22 s).
+const COORDINATOR_DETECTION: Duration = Duration::from_secs(3);
 
 /// From a node's "fault injection: crashing" line to the coordinator's error in the
 /// output of launch process `i`.
@@ -105,16 +48,14 @@ fn a_node_crashing_mid_round_is_detected_within_a_second() {
         took.as_secs_f64() * 1e3
     );
     assert!(took < DETECTION, "detected after {took:?}");
-    let error = error_line(&mut fx, i, "coordinator: error:");
-    assert!(
-        error.contains("arm-1") && error.contains("died during round 3"),
-        "the error names the subsystem and what it was doing: {error}"
+    // The error names the subsystem and what it was doing.
+    assert_line(
+        &mut fx,
+        i,
+        "coordinator: error:",
+        &["arm-1", "died during round 3"],
     );
-    let launch_error = error_line(&mut fx, i, "launch: error:");
-    assert!(
-        launch_error.contains("arm-1 ended with signal"),
-        "{launch_error}"
-    );
+    assert_line(&mut fx, i, "launch: error:", &["arm-1 ended with signal"]);
     assert_clean(&mut fx, i);
 }
 
@@ -136,6 +77,30 @@ fn a_node_crashing_after_registering_or_in_its_setup_is_detected_within_a_second
         );
         assert_clean(&mut fx, i);
     }
+}
+
+#[test]
+fn a_node_dying_before_it_creates_its_iceoryx2_node_ends_the_run() {
+    let mut fx = Fixture::new();
+    let out = fx.temp_dir("crash-before-node");
+    let started = Instant::now();
+    // No iceoryx2 node, so no liveness scan can see it: only its closed pipes tell launch.
+    let (i, code) = faulty_launch(&mut fx, &out, "arm-2=crash-before-node", &[], &[]);
+    let took = started.elapsed();
+    assert_eq!(code, Some(1));
+    assert!(
+        fx.proc(i)
+            .output()
+            .contains("fault injection: crashing before creating its iceoryx2 node"),
+        "the node died where it should"
+    );
+    assert_line(&mut fx, i, "launch: error:", &["arm-2 ended with signal 6"]);
+    // Far below the coordinator's 60 s wait for the registrations.
+    assert!(
+        took < Duration::from_secs(15),
+        "the run ended after {took:?}"
+    );
+    assert_clean(&mut fx, i);
 }
 
 #[test]
@@ -291,7 +256,6 @@ fn non_finite_answers_end_the_run_as_diverged_and_keep_what_it_had() {
 #[test]
 fn responses_without_the_run_nonce_are_rejected_and_logged() {
     let mut fx = Fixture::new();
-    let reference = reference_cost(&mut fx);
     let out = fx.temp_dir("nonce");
     let (i, code) = faulty_launch(&mut fx, &out, "arm-1=wrong-nonce", &[], &[]);
     assert_eq!(code, Some(0), "the forged responses change nothing");
@@ -300,11 +264,7 @@ fn responses_without_the_run_nonce_are_rejected_and_logged() {
         line.contains("arm-1") && line.contains("nonce mismatch"),
         "{line}"
     );
-    let j = cost(&out);
-    assert!(
-        relative(j, reference) <= 1e-12,
-        "J {j} vs undisturbed {reference}"
-    );
+    assert_undisturbed_cost(&out, "forged responses");
     assert_clean(&mut fx, i);
 }
 
@@ -337,26 +297,6 @@ fn a_run_id_already_in_use_is_refused() {
     );
 }
 
-/// Starts a whole run by hand (nodes hang at round 3 so that it is mid-run) and SIGKILLs
-/// every process of it.
-fn kill_a_run_mid_way(fx: &mut Fixture, run: &protocol::RunId) {
-    let out = fx.temp_dir("killed-run");
-    let c = fx.coordinator(run, &["dual-arm"], &out);
-    let nodes: Vec<usize> = ["arm-1", "arm-2", "object"]
-        .iter()
-        .map(|n| fx.node_with(run, n, &[("ARMADA_FAULT", "object=hang-at-round:3")]))
-        .collect();
-    let object = nodes[2];
-    assert!(
-        fx.proc(object)
-            .wait_for_line("fault injection: hanging", Duration::from_secs(30)),
-        "the run is mid-way"
-    );
-    for i in [c, nodes[0], nodes[1], nodes[2]] {
-        fx.proc(i).kill();
-    }
-}
-
 #[test]
 fn a_run_killed_as_a_whole_breaks_nothing_and_launch_clean_removes_it() {
     let mut fx = Fixture::new();
@@ -386,20 +326,29 @@ fn a_run_killed_as_a_whole_breaks_nothing_and_launch_clean_removes_it() {
     // Killed again; `launch clean <id>` removes everything, including the management segment.
     kill_a_run_mid_way(&mut fx, &run);
     assert!(!protocol::ipc::run_leftovers(&run).unwrap().is_empty());
-    let mut c = std::process::Command::new(util::bin("launch"));
-    c.args(["clean", run.as_str()]);
-    let clean = fx.spawn("launch-clean", c);
+    let output = launch_clean(&mut fx, &[run.as_str()]);
+    let left = protocol::ipc::run_leftovers(&run).unwrap();
+    assert!(left.is_empty(), "launch clean left {left:?}");
+    assert!(output.contains(&format!("run {run}: removed")), "{output}");
+}
+
+/// `launch clean <args>`, which must succeed; its output.
+fn launch_clean(fx: &mut Fixture, args: &[&str]) -> String {
+    let mut cmd = std::process::Command::new(util::bin("launch"));
+    cmd.arg("clean").args(args);
+    let clean = fx.spawn("launch-clean", cmd);
     let status = fx
         .proc(clean)
         .wait_timeout(Duration::from_secs(20))
         .expect("clean finishes");
-    assert_eq!(status.code(), Some(0));
-    let left = protocol::ipc::run_leftovers(&run).unwrap();
-    assert!(left.is_empty(), "launch clean left {left:?}");
-    assert!(fx
-        .proc(clean)
-        .output()
-        .contains(&format!("run {run}: removed")));
+    assert_eq!(status.code(), Some(0), "launch clean {args:?}");
+    fx.proc(clean).output()
+}
+
+fn sorted_leftovers(run: &protocol::RunId) -> Vec<std::path::PathBuf> {
+    let mut left = protocol::ipc::run_leftovers(run).expect("list leftovers");
+    left.sort();
+    left
 }
 
 #[test]
@@ -412,18 +361,69 @@ fn launch_clean_leaves_a_live_run_alone() {
     assert!(fx
         .proc(c)
         .wait_for_line("waiting for the nodes to register", Duration::from_secs(30)));
-    let before = protocol::ipc::run_leftovers(&run).unwrap();
-    let mut cmd = std::process::Command::new(util::bin("launch"));
-    cmd.args(["clean", run.as_str()]);
-    let clean = fx.spawn("launch-clean", cmd);
-    let status = fx
-        .proc(clean)
-        .wait_timeout(Duration::from_secs(20))
-        .expect("clean finishes");
-    assert_eq!(status.code(), Some(0));
-    assert!(fx.proc(clean).output().contains("still alive, left alone"));
-    assert_eq!(protocol::ipc::run_leftovers(&run).unwrap(), before);
+    let before = sorted_leftovers(&run);
+    let dry = launch_clean(&mut fx, &["--dry-run", run.as_str()]);
+    assert!(
+        dry.contains(&format!(
+            "run {run}: 1 process(es) still alive, would be left alone"
+        )) && !dry.contains(&format!("(run {run})")),
+        "a dry run names the live run and lists none of its files:\n{dry}"
+    );
+    let output = launch_clean(&mut fx, &[run.as_str()]);
+    assert!(
+        output.contains(&format!("run {run}: 1 process(es) still alive, left alone")),
+        "{output}"
+    );
+    assert_eq!(sorted_leftovers(&run), before);
     assert!(fx.proc(c).running());
+}
+
+#[test]
+fn launch_clean_without_run_ids_skips_young_runs_and_a_dry_run_removes_nothing() {
+    let mut fx = Fixture::new();
+    let run = fresh_run();
+    fx.track_run(&run);
+    kill_a_run_mid_way(&mut fx, &run);
+    let left = sorted_leftovers(&run);
+    assert!(!left.is_empty(), "a SIGKILLed run leaves files");
+    let listed = format!("(run {run})");
+    let removed = format!("run {run}: removed");
+
+    // Seconds old: younger than the default 10 s and than --min-age-seconds.
+    let dry = launch_clean(&mut fx, &["--dry-run"]);
+    assert!(!dry.contains(&listed), "a young run is skipped:\n{dry}");
+    let output = launch_clean(&mut fx, &["--min-age-seconds", "3600"]);
+    assert!(
+        !output.contains(&removed),
+        "a young run is skipped:\n{output}"
+    );
+    assert_eq!(
+        sorted_leftovers(&run),
+        left,
+        "nothing of the young run went"
+    );
+
+    // Two hours old (its files' times set back): listed by a dry run, which removes nothing.
+    let touched = std::process::Command::new("touch")
+        .args(["-c", "-h", "-d", "2 hours ago"])
+        .args(&left)
+        .status()
+        .expect("run touch");
+    assert!(touched.success(), "touch set the files' times back");
+    let dry = launch_clean(&mut fx, &["--dry-run", "--min-age-seconds", "3600"]);
+    for path in &left {
+        let line = format!("would remove {} {listed}", path.display());
+        assert!(dry.contains(&line), "the dry run lists {line:?}:\n{dry}");
+    }
+    assert_eq!(sorted_leftovers(&run), left, "a dry run removes nothing");
+
+    // Without --dry-run and without run ids, it goes.
+    let output = launch_clean(&mut fx, &["--min-age-seconds", "3600"]);
+    assert!(output.contains(&removed), "{output}");
+    assert!(
+        sorted_leftovers(&run).is_empty(),
+        "launch clean removed the run"
+    );
 }
 
 #[test]
@@ -470,10 +470,13 @@ fn a_killed_coordinator_is_noticed_by_the_nodes_and_reported_by_launch() {
     let noticed = fx.proc(i).line_time("coordinator died").unwrap();
     let took = noticed.saturating_duration_since(killed);
     eprintln!(
-        "nodes noticed the coordinator's death after {:.0} ms",
+        "the first node noticed the coordinator's death after {:.0} ms",
         took.as_secs_f64() * 1e3
     );
-    assert!(took < Duration::from_secs(3), "took {took:?}");
+    // The first node's next liveness scan (a node lists the run's nodes after 200 ms of
+    // waiting) finds it: 0.03-0.22 s measured in release builds (docs/failure.md); the
+    // bound is generous for a loaded CI machine running the whole suite.
+    assert!(took < COORDINATOR_DETECTION, "took {took:?}");
     let status = fx.proc(i).wait_timeout(LONG).expect("launch finishes");
     assert_eq!(status.code(), Some(1));
     let error = error_line(&mut fx, i, "launch: error:");
@@ -481,61 +484,5 @@ fn a_killed_coordinator_is_noticed_by_the_nodes_and_reported_by_launch() {
         error.contains("the coordinator ended with signal 9"),
         "{error}"
     );
-    assert_clean(&mut fx, i);
-}
-
-#[test]
-fn restart_recovers_a_dead_node_and_reaches_the_same_optimum() {
-    let mut fx = Fixture::new();
-    let reference = reference_cost(&mut fx);
-    // Round 3 is a solve round; round 25 falls in the tangent rounds of Newton-Krylov
-    // (the replacement first replays the last solve); the object skips tangent rounds and
-    // dies at its next solve round.
-    for fault in [
-        "arm-1=crash-at-round:3",
-        "arm-2=crash-at-round:25",
-        "object=crash-at-round:25",
-    ] {
-        let out = fx.temp_dir("restart");
-        let (i, code) = faulty_launch(&mut fx, &out, fault, &["--restart", "1"], &[]);
-        assert_eq!(
-            code,
-            Some(0),
-            "{fault}: the run converges after the restart"
-        );
-        let who = fault.split('=').next().unwrap();
-        // The summary line of launch (stdout), not the coordinator's log.
-        let line = fx
-            .proc(i)
-            .output()
-            .lines()
-            .find(|l| l.starts_with("restarted "))
-            .map(str::to_owned)
-            .unwrap_or_else(|| panic!("{fault}: no restart in the summary"));
-        assert!(
-            line.contains(who) && line.contains("restart 1 of 1"),
-            "{fault}: {line}"
-        );
-        let j = cost(&out);
-        let gap = relative(j, reference);
-        eprintln!("{fault}: J {j} vs undisturbed {reference}, relative {gap:e}");
-        assert!(gap <= 1e-12, "{fault}: J {j} vs undisturbed {reference}");
-        assert_clean(&mut fx, i);
-    }
-}
-
-#[test]
-fn without_restart_budget_a_dead_node_ends_the_run() {
-    let mut fx = Fixture::new();
-    let out = fx.temp_dir("no-restart");
-    let (i, code) = faulty_launch(
-        &mut fx,
-        &out,
-        "arm-2=crash-at-round:2",
-        &["--restart", "0"],
-        &[],
-    );
-    assert_eq!(code, Some(1));
-    assert!(error_line(&mut fx, i, "coordinator: error:").contains("arm-2"));
     assert_clean(&mut fx, i);
 }

@@ -5,7 +5,7 @@
 
 use std::process::ExitCode;
 
-use armada_tests::fault::{Faults, FaultyLink, VAR};
+use armada_tests::fault::{crash, Faults, FaultyLink, VAR};
 use clap::Parser;
 use subsystem_node::node::process::{report, run_with, DEFAULT_LOG};
 use subsystem_node::node::NodeArgs;
@@ -34,6 +34,9 @@ fn main() -> ExitCode {
         .transpose();
     let outcome = faults.and_then(|faults| {
         let faults = faults.unwrap_or_default();
+        if faults.crash_before_node {
+            crash(args.subsystem, "before creating its iceoryx2 node");
+        }
         run_with(args, |link| Ok(FaultyLink::new(link, faults)))
     });
     report(args, outcome)

@@ -14,6 +14,8 @@
 
 #![allow(dead_code)]
 
+pub mod runs;
+
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
