@@ -9,12 +9,13 @@
 
 mod util;
 
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 use util::runs::{
     assert_clean, assert_line, assert_undisturbed_cost, error_line, faulty_launch,
-    kill_a_run_mid_way, LONG,
+    kill_a_run_mid_way, start_a_run_held_mid_way, LONG,
 };
 use util::{fresh_run, result, Fixture};
 
@@ -423,6 +424,34 @@ fn launch_clean_without_run_ids_skips_young_runs_and_a_dry_run_removes_nothing()
     assert!(
         sorted_leftovers(&run).is_empty(),
         "launch clean removed the run"
+    );
+}
+
+#[test]
+fn a_dead_coordinator_that_nobody_reaped_yet_is_noticed_by_its_nodes() {
+    let mut fx = Fixture::new();
+    let run = fresh_run();
+    fx.track_run(&run);
+    let (c, [arm_1, arm_2, _]) = start_a_run_held_mid_way(&mut fx, &run);
+    // SIGKILL without reaping: this test is the coordinator's parent and does not wait for
+    // it, so it stays a zombie (its /proc entry remains) until the fixture drops.
+    let pid = fx.proc(c).pid();
+    let killed = std::process::Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .expect("kill");
+    assert!(killed.success());
+    for arm in [arm_1, arm_2] {
+        assert!(
+            fx.proc(arm)
+                .wait_for_line("the coordinator died", Duration::from_secs(3)),
+            "{}: notices the dead coordinator",
+            fx.proc(arm).name
+        );
+    }
+    assert!(
+        !util::alive(pid) && Path::new(&format!("/proc/{pid}")).exists(),
+        "the coordinator was a zombie all along"
     );
 }
 

@@ -115,21 +115,24 @@ pub fn assert_undisturbed_cost(out: &Path, what: &str) {
     assert!(gap <= 1e-12, "{what}: J {j} vs undisturbed {reference}");
 }
 
-/// Starts a whole run by hand (nodes hang at round 3 so that it is mid-run) and SIGKILLs
-/// every process of it.
-pub fn kill_a_run_mid_way(fx: &mut Fixture, run: &RunId) {
-    let out = fx.temp_dir("killed-run");
+/// Starts a whole run by hand, held mid-way (the object hangs at round 3); the fixture
+/// indices of the coordinator and of `arm-1`, `arm-2` and `object`.
+pub fn start_a_run_held_mid_way(fx: &mut Fixture, run: &RunId) -> (usize, [usize; 3]) {
+    let out = fx.temp_dir("held-run");
     let c = fx.coordinator(run, &["dual-arm"], &out);
-    let nodes: Vec<usize> = ["arm-1", "arm-2", "object"]
-        .iter()
-        .map(|n| fx.node_with(run, n, &[("ARMADA_FAULT", "object=hang-at-round:3")]))
-        .collect();
-    let object = nodes[2];
+    let hang = [("ARMADA_FAULT", "object=hang-at-round:3")];
+    let nodes = ["arm-1", "arm-2", "object"].map(|n| fx.node_with(run, n, &hang));
     assert!(
-        fx.proc(object)
+        fx.proc(nodes[2])
             .wait_for_line("fault injection: hanging", Duration::from_secs(30)),
         "the run is mid-way"
     );
+    (c, nodes)
+}
+
+/// Starts a whole run by hand, held mid-way, and SIGKILLs every process of it.
+pub fn kill_a_run_mid_way(fx: &mut Fixture, run: &RunId) {
+    let (c, nodes) = start_a_run_held_mid_way(fx, run);
     for i in [c, nodes[0], nodes[1], nodes[2]] {
         fx.proc(i).kill();
     }
