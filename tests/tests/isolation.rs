@@ -47,7 +47,9 @@ fn no_third_process_can_publish_into_or_read_from_a_live_run() {
     let mut fx = Fixture::new();
     let out = fx.temp_dir("intruder");
     let (i, run) = held_run(&mut fx, &out);
-    for subsystem in ["arm-1", "arm-2", "object"] {
+    // The object first: it replaces its response publisher when its pause ends, the one
+    // moment another process could take that slot.
+    for subsystem in ["object", "arm-1", "arm-2"] {
         let mut c = std::process::Command::new(util::bin(INTRUDER));
         c.args([run.as_str(), subsystem]).env("RUST_LOG", "warn");
         let intruder = fx.spawn(&format!("intruder {subsystem}"), c);
