@@ -239,7 +239,7 @@ impl CoordinatorLink {
         self.wait_control_of(subsystems, deadline, on_death, &accept, &timeout)
     }
 
-    /// Waits for a `Ready` (the answer to this session's `Setup`) of each of
+    /// Waits for a `Ready` (the answer to the `Setup` of this nonce) of each of
     /// `subsystems`, returned in that order. A node that dies first gives
     /// `Err(NodeDied)`, one that does not answer by the deadline
     /// `Err(SetupTimeout)`; a `Register` meanwhile (a replacement process) is an error
