@@ -206,6 +206,19 @@ fn the_real_time_iteration_runs_and_reports_its_difference() {
     );
 }
 
+/// A loop that ends before the push draws no push (a rectangle past the plotted time
+/// had a negative width, which the rasteriser warned about on every figure).
+#[test]
+fn a_loop_shorter_than_its_push_draws_its_figures_cleanly() {
+    let mut fx = Fixture::new();
+    let out = fx.temp_dir("mpc-short");
+    let args = ["--iterations-per-step", "1", "--steps", "2"];
+    let (code, output) = mpc(&mut fx, &args, &out, 300);
+    assert_eq!(code, Some(0), "{output}");
+    assert!(!output.contains("has an invalid"), "{output}");
+    assert!(out.join("torques.png").is_file(), "{output}");
+}
+
 /// A scenario file: `dual-arm-push` as `launch scenario` prints it, `edit` applied.
 fn scenario_file(fx: &mut Fixture, name: &str, edit: impl Fn(String) -> String) -> String {
     let text = Command::new(bin("launch"))

@@ -28,13 +28,21 @@ pub(crate) fn mark_pushes<'a, DB: DrawingBackend + 'a>(
     pushes: &[(f64, f64)],
     y: (f64, f64),
 ) -> Result<()> {
-    if pushes.is_empty() {
+    // Only what falls in the plotted time: a push after a short loop's end would be a
+    // rectangle of negative width.
+    let t = chart.x_range();
+    let shown: Vec<(f64, f64)> = pushes
+        .iter()
+        .map(|&(a, b)| (a.max(t.start), b.min(t.end)))
+        .filter(|(a, b)| b > a)
+        .collect();
+    if shown.is_empty() {
         return Ok(());
     }
     let style = PUSH_SHADE.mix(0.45).filled();
     chart
         .draw_series(
-            pushes
+            shown
                 .iter()
                 .map(|&(a, b)| Rectangle::new([(a, y.0), (b, y.1)], style)),
         )
