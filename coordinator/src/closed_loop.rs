@@ -76,6 +76,12 @@ pub trait Controller {
     /// Plans step `input.step`. An error ends the loop; a solve that ran and did not
     /// converge is a plan with its status.
     fn solve_step(&mut self, input: &StepInput<'_>) -> Result<StepPlan>;
+
+    /// The loop applies `plan` of step `step` (after its checks, before the plant
+    /// advances); nothing by default.
+    fn commit(&mut self, _step: usize, _plan: &[f64]) -> Result<()> {
+        Ok(())
+    }
 }
 
 /// The centralised controller: [`solve_centralized`] of each step's OCP from the warm
@@ -122,6 +128,13 @@ pub trait StepTransport: Transport {
     /// last plan shifted, which a subsystem that keeps its own plan may compute itself).
     fn begin_step(&mut self, step: usize, measured: &SystemState, warm_start: &[f64])
         -> Result<()>;
+
+    /// Step `step`'s `plan` (per arm `2N`, concatenated) is committed: subsystems that
+    /// drive the plant hand it over (the arm nodes of a loop over processes); nothing
+    /// by default.
+    fn commit_step(&mut self, _step: usize, _plan: &[f64]) -> Result<()> {
+        Ok(())
+    }
 }
 
 impl StepTransport for InProcess {
@@ -203,6 +216,10 @@ impl<T: StepTransport> Controller for Hierarchical<T> {
         };
         self.last = Some(r);
         Ok(plan)
+    }
+
+    fn commit(&mut self, step: usize, plan: &[f64]) -> Result<()> {
+        self.transport.commit_step(step, plan)
     }
 }
 
@@ -349,8 +366,38 @@ pub(crate) fn check_plan(
     Ok(())
 }
 
-/// Runs the closed loop of docs/model.md "Receding horizon" on the scenario's plant with `controller` for
-/// `options.steps` steps, lockstep.
+/// The plant of a loop as its controller sees it: in this process ([`Plant`]), or a
+/// plant process (`crate::plant_client`, over iceoryx2).
+pub trait PlantSide {
+    /// The measured state `x(t_k)` of step `step`.
+    fn measure(&mut self, step: usize) -> Result<SystemState>;
+
+    /// Applies step `step`'s first interval, `applied` per arm, and advances one
+    /// control interval.
+    fn apply(&mut self, step: usize, applied: &[[f64; 2]]) -> Result<()>;
+}
+
+impl PlantSide for Plant {
+    fn measure(&mut self, _step: usize) -> Result<SystemState> {
+        Ok(Plant::measure(self))
+    }
+
+    fn apply(&mut self, _step: usize, applied: &[[f64; 2]]) -> Result<()> {
+        Ok(self.advance(applied)?)
+    }
+}
+
+/// The steps a loop ran, and the error that stopped it early, if one did.
+#[derive(Debug)]
+pub struct LoopSteps {
+    /// Every step that ran to its end (its plan applied).
+    pub steps: Vec<StepReport>,
+    /// [`Error::Step`] naming the step (and inside it the subsystem) that could not run.
+    pub error: Option<Error>,
+}
+
+/// Runs the closed loop of docs/model.md "Receding horizon" with `controller` on the
+/// scenario's plant in this process for `options.steps` steps, lockstep.
 ///
 /// Errors: [`Error::Setting`] for bad options, [`Error::Core`] for a bad scenario,
 /// [`Error::Step`] naming the step (and inside it the subsystem) where a step could not
@@ -362,18 +409,49 @@ pub fn run_closed_loop(
 ) -> Result<ClosedLoopResult> {
     options.validate(scenario)?;
     let mut plant = Plant::new(scenario)?;
+    let ran = run_steps(scenario, controller, options, &mut plant)?;
+    if let Some(e) = ran.error {
+        return Err(e);
+    }
+    let cost = plant.cost();
+    Ok(ClosedLoopResult {
+        controller: controller.name(),
+        steps: ran.steps,
+        closed_loop_cost: cost.total(),
+        torque_cost: cost.arms,
+        object_cost: cost.object,
+        trajectory: plant.trajectory().clone(),
+        push_forces: plant.push_forces().to_vec(),
+    })
+}
+
+/// The steps of the loop with `controller` on `plant`, lockstep, until the last or the
+/// first that fails ([`LoopSteps::error`]). `Err` only for bad options, before any step.
+pub fn run_steps(
+    scenario: &Scenario,
+    controller: &mut dyn Controller,
+    options: &ClosedLoopOptions,
+    plant: &mut dyn PlantSide,
+) -> Result<LoopSteps> {
+    options.validate(scenario)?;
     let intervals = scenario.horizon.intervals;
-    let mut warm = initial_guess(plant.problem());
+    let mut warm = initial_guess(&Problem::new(scenario));
     let mut steps = Vec::with_capacity(options.steps);
     for k in 0..options.steps {
-        let at = |source: Error| Error::Step {
-            step: k,
-            source: Box::new(source),
+        let report = match loop_step(
+            scenario, controller, options, plant, &mut warm, k, intervals,
+        ) {
+            Ok(r) => r,
+            Err(source) => {
+                return Ok(LoopSteps {
+                    steps,
+                    error: Some(Error::Step {
+                        step: k,
+                        source: Box::new(source),
+                    }),
+                })
+            }
         };
-        let report = loop_step(
-            scenario, controller, options, &mut plant, &mut warm, k, intervals,
-        )
-        .map_err(at)?;
         tracing::info!(
             step = k,
             iterations = report.iterations,
@@ -385,16 +463,7 @@ pub fn run_closed_loop(
         );
         steps.push(report);
     }
-    let cost = plant.cost();
-    Ok(ClosedLoopResult {
-        controller: controller.name(),
-        steps,
-        closed_loop_cost: cost.total(),
-        torque_cost: cost.arms,
-        object_cost: cost.object,
-        trajectory: plant.trajectory().clone(),
-        push_forces: plant.push_forces().to_vec(),
-    })
+    Ok(LoopSteps { steps, error: None })
 }
 
 /// Step `k`: measure, plan (timed), compare, apply the first interval, shift the plan
@@ -403,12 +472,12 @@ fn loop_step(
     scenario: &Scenario,
     controller: &mut dyn Controller,
     options: &ClosedLoopOptions,
-    plant: &mut Plant,
+    plant: &mut dyn PlantSide,
     warm: &mut Vec<f64>,
     k: usize,
     intervals: usize,
 ) -> Result<StepReport> {
-    let measured = plant.measure();
+    let measured = plant.measure(k)?;
     let problem = Problem::at_step(scenario, k, &measured)?;
     let clock = Instant::now();
     let plan = controller.solve_step(&StepInput {
@@ -434,7 +503,8 @@ fn loop_step(
             [plan.torques[first], plan.torques[first + 1]]
         })
         .collect();
-    plant.advance(&applied)?;
+    controller.commit(k, &plan.torques)?;
+    plant.apply(k, &applied)?;
     warm.clone_from(&plan.torques);
     shift_torques(warm, intervals)?;
     Ok(StepReport {

@@ -104,6 +104,8 @@ pub enum Party {
     Every,
     /// The coordinator itself (interrupted by a signal, or asking what it must not).
     Coordinator,
+    /// The closed loop's plant process.
+    Plant,
 }
 
 impl Party {
@@ -132,6 +134,7 @@ impl std::fmt::Display for Party {
             }
             Party::Every => write!(f, "every subsystem"),
             Party::Coordinator => write!(f, "the coordinator"),
+            Party::Plant => write!(f, "the plant"),
         }
     }
 }

@@ -79,6 +79,8 @@ fn send(
         RequestKind::Tangent => PredictionKind::Tangent,
         RequestKind::Adjoint => PredictionKind::Adjoint,
         RequestKind::Simulate => PredictionKind::Simulate,
+        RequestKind::Step => PredictionKind::Step,
+        RequestKind::Commit => PredictionKind::Commit,
     };
     link.send_request(kind, id, round, data)
 }
@@ -127,11 +129,30 @@ pub struct Iceoryx2Transport {
     round_timeout: Duration,
     buffer: Vec<f64>,
     last_round: u64,
+    /// The wire round of the current closed-loop step's `Step` message: a coordination's
+    /// rounds, counted from 1 in every step, travel as `base + round` (0 in an open loop).
+    base: u64,
     shut_down: bool,
     policy: Option<RestartPolicy>,
-    /// The last solve request (predictions) each subsystem answered or was sent.
+    /// The last solve request (predictions) each subsystem answered or was sent, in the
+    /// current closed-loop step.
     last_solve: BTreeMap<SubsystemId, Vec<f64>>,
     restarts: Vec<Restart>,
+    /// The closed-loop step under way and its warm start (what a replacement node is
+    /// brought to before it rejoins).
+    step: Option<(usize, Vec<f64>)>,
+    /// Asks the plant to publish the step's measurement to a subsystem again.
+    republish: Option<Republish>,
+}
+
+/// How the transport asks the plant to publish a step's measurement to a replacement
+/// node again: `(subsystem, step)`; an error says why it could not.
+pub struct Republish(pub Box<dyn Fn(SubsystemId, u64) -> std::result::Result<(), String>>);
+
+impl std::fmt::Debug for Republish {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Republish")
+    }
 }
 
 impl Iceoryx2Transport {
@@ -144,11 +165,20 @@ impl Iceoryx2Transport {
             round_timeout,
             buffer: Vec::with_capacity(4 * problem.samples()),
             last_round: 0,
+            base: 0,
             shut_down: false,
             policy: None,
             last_solve: BTreeMap::new(),
             restarts: Vec::new(),
+            step: None,
+            republish: None,
         }
+    }
+
+    /// In a closed loop: how to have the plant publish a step's measurement again to a
+    /// node that replaced a dead one.
+    pub fn set_republish(&mut self, republish: Republish) {
+        self.republish = Some(republish);
     }
 
     /// Restarts dead nodes as `policy` says instead of failing the round.
@@ -230,6 +260,10 @@ impl Iceoryx2Transport {
             pid,
         });
         info!(subsystem = %dead, round, pid, restart = used + 1, "node restarted");
+        if let Some((step, warm)) = self.step.clone() {
+            let current_step = matches!(current, Some((RequestKind::Step, _)));
+            self.restore_step(dead, round, step, &warm, current_step, policy.wait)?;
+        }
         let needs_base = !matches!(current, Some((RequestKind::Solve, _)));
         if needs_base {
             if let Some(base) = self.last_solve.get(&dead).cloned() {
@@ -269,6 +303,86 @@ impl Iceoryx2Transport {
         Ok(())
     }
 
+    /// Brings the replacement of `dead` to closed-loop step `step`: waits for its `Ready`
+    /// (it has opened the plant's services), has the plant publish it the step's
+    /// measurement again, and, unless the current request is that `Step` itself, sends
+    /// it the step's `Step` with the warm start.
+    fn restore_step(
+        &mut self,
+        dead: SubsystemId,
+        round: u64,
+        step: usize,
+        warm: &[f64],
+        current_is_step: bool,
+        wait: Duration,
+    ) -> Result<()> {
+        let failed = |what: &str| {
+            let what = what.to_owned();
+            move |e: String| {
+                transport_error(dead, format!("{what} of step {step} after a restart: {e}"))
+            }
+        };
+        self.link
+            .wait_ready_of(&[dead], Instant::now() + wait)
+            .map_err(|e| failed("waiting for the replacement's setup")(e.to_string()))?;
+        let republish = self.republish.as_ref().ok_or_else(|| {
+            transport_error(
+                dead,
+                format!("step {step}: no plant to publish its measurement again"),
+            )
+        })?;
+        (republish.0)(dead, step as u64).map_err(failed("publishing the measurement"))?;
+        if current_is_step {
+            return Ok(());
+        }
+        let data = self.step_payload(core_id(dead), warm)?;
+        send(&self.link, RequestKind::Step, dead, self.base, &data)
+            .map_err(|e| failed("sending the Step")(e.to_string()))?;
+        match self
+            .link
+            .wait_responses_from(self.base, &[dead], Instant::now() + self.round_timeout)
+            .map_err(|e| failed("the Step")(e.to_string()))?
+        {
+            RoundOutcome::Complete(_) => {
+                info!(subsystem = %dead, round, step, "the replacement is at the loop's step");
+                Ok(())
+            }
+            RoundOutcome::NodesDied { .. } => Err(transport_error(
+                dead,
+                format!("its replacement died too, in step {step}"),
+            )),
+            other => Err(failed("the Step")(format!("{other:?}"))),
+        }
+    }
+
+    /// The first sequence of a `Step` or `Commit` for `s`: an arm's `2N` numbers of
+    /// `plan` (per arm `2N`, concatenated) at its head, zeros elsewhere.
+    fn step_first(&self, s: Subsystem, plan: &[f64]) -> Result<Vec<f64>> {
+        let two_n = 2 * self.intervals;
+        let mut first = vec![0.0; 2 * self.samples];
+        if let Subsystem::Arm(a) = s {
+            let part = plan.get(a * two_n..(a + 1) * two_n).ok_or_else(|| {
+                transport_error(
+                    Party::Coordinator,
+                    format!("a plan of {} numbers", plan.len()),
+                )
+            })?;
+            first[..two_n].copy_from_slice(part);
+        }
+        Ok(first)
+    }
+
+    /// The whole request payload of a `Step` or `Commit` for `s` (see [`Self::step_first`]).
+    fn step_payload(&self, s: Subsystem, plan: &[f64]) -> Result<Vec<f64>> {
+        let mut data = Vec::with_capacity(4 * self.samples);
+        codec::write_request(
+            &mut data,
+            &self.step_first(s, plan)?,
+            &vec![0.0; 2 * self.samples],
+        );
+        Ok(data)
+    }
+
     fn convert(&self, round: u64, r: &ReceivedResponse) -> Result<Response> {
         let id = r.subsystem();
         let h = r.header();
@@ -290,8 +404,73 @@ impl Iceoryx2Transport {
     }
 }
 
+impl Iceoryx2Transport {
+    /// Sends `kind` for closed-loop step `step` to every subsystem (an arm's `2N` numbers
+    /// of `plan` in its first sequence) as the next wire round, and waits for the answers.
+    fn step_round(&mut self, kind: RequestKind, step: usize, plan: &[f64]) -> Result<()> {
+        let subsystems: Vec<Subsystem> = self.link.subsystems().into_iter().map(core_id).collect();
+        let zeros = vec![0.0; 2 * self.samples];
+        let firsts = subsystems
+            .iter()
+            .map(|s| self.step_first(*s, plan))
+            .collect::<Result<Vec<_>>>()?;
+        let requests: Vec<Request<'_>> = subsystems
+            .iter()
+            .zip(&firsts)
+            .map(|(s, first)| Request {
+                subsystem: *s,
+                kind,
+                first,
+                second: &zeros,
+                stage: Default::default(),
+            })
+            .collect();
+        self.link.set_step(step as u64);
+        let round = self.last_round + 1;
+        self.exchange_wire(round, &requests)?;
+        Ok(())
+    }
+}
+
+impl crate::closed_loop::StepTransport for Iceoryx2Transport {
+    fn begin_step(
+        &mut self,
+        step: usize,
+        _measured: &subsystem_node::receding::SystemState,
+        warm_start: &[f64],
+    ) -> Result<()> {
+        // Each node reads its part of the measured state from the plant.
+        self.step = Some((step, warm_start.to_vec()));
+        self.last_solve.clear();
+        self.step_round(RequestKind::Step, step, warm_start)?;
+        self.base = self.last_round;
+        Ok(())
+    }
+
+    fn commit_step(&mut self, step: usize, plan: &[f64]) -> Result<()> {
+        self.step_round(RequestKind::Commit, step, plan)
+    }
+}
+
 impl Transport for Iceoryx2Transport {
     fn exchange(&mut self, round: u64, requests: &[Request<'_>]) -> Result<Vec<Response>> {
+        self.exchange_wire(self.base + round, requests)
+    }
+
+    fn shutdown(&mut self, reason: &str) {
+        if self.shut_down {
+            return;
+        }
+        self.shut_down = true;
+        if let Err(e) = self.link.send_shutdown(self.last_round, reason) {
+            warn!(error = %e, "could not tell every node to shut down");
+        }
+    }
+}
+
+impl Iceoryx2Transport {
+    /// One round trip as wire round `round`.
+    fn exchange_wire(&mut self, round: u64, requests: &[Request<'_>]) -> Result<Vec<Response>> {
         let all = self.link.subsystems();
         let ids: Vec<SubsystemId> = requests.iter().map(|r| wire_id(r.subsystem)).collect();
         for (i, id) in ids.iter().enumerate() {
@@ -415,16 +594,6 @@ impl Transport for Iceoryx2Transport {
                 a.ok_or_else(|| transport_error(id, format!("no response in round {round}")))
             })
             .collect()
-    }
-
-    fn shutdown(&mut self, reason: &str) {
-        if self.shut_down {
-            return;
-        }
-        self.shut_down = true;
-        if let Err(e) = self.link.send_shutdown(self.last_round, reason) {
-            warn!(error = %e, "could not tell every node to shut down");
-        }
     }
 }
 

@@ -15,10 +15,11 @@ use anyhow::{Context, Result};
 use protocol::ipc::{
     live_nodes, remove_run_leftovers, CoordinatorLink, CoordinatorOptions, NodeSpec,
 };
-use protocol::{IpcKind, LinkError, ProtocolError, RunId};
+use protocol::{IpcKind, LinkError, ProtocolError, Ready, Register, RunId};
 use subsystem_node::app::{load_scenario, prepare_output_dir, seconds};
 use subsystem_node::model::Problem;
 use subsystem_node::node::codec::node_specs;
+use subsystem_node::scenario::Scenario;
 use subsystem_node::settings::NodeSettings;
 use tracing::{info, warn};
 
@@ -67,6 +68,11 @@ pub struct CoordinatorArgs {
     /// of a round); the run cannot converge.
     #[arg(long, hide = true)]
     pub trivial_nodes: bool,
+    /// Run the closed loop of docs/model.md "Receding horizon" with these settings (the
+    /// JSON of `ClosedLoopOptions`, what `launch mpc` passes) against the run's plant
+    /// process, and write `DIR/loop.json` instead of `result.json`.
+    #[arg(long, env = "ARMADA_CLOSED_LOOP_JSON")]
+    pub closed_loop_json: Option<String>,
     /// Output folder for result.json.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,
@@ -98,36 +104,113 @@ pub fn main(args: &CoordinatorArgs) -> ExitCode {
 /// Runs the coordinator process of `args`.
 pub fn run(args: &CoordinatorArgs) -> Result<ExitCode> {
     let t0 = Instant::now();
-    let wait = seconds("wait-seconds", args.wait_seconds)?;
-    let round = seconds("round-seconds", args.round_seconds)?;
+    seconds("wait-seconds", args.wait_seconds)?;
+    seconds("round-seconds", args.round_seconds)?;
     let scenario = load_scenario(&args.scenario)?;
     let problem = Problem::new(&scenario);
     let options = args.options()?;
     options.validate()?;
     crate::machine::guard(&scenario, &options, Placement::Coordinator, usize::MAX)?;
     prepare_output_dir(&args.out)?;
+    if let Some(json) = &args.closed_loop_json {
+        let loop_options = serde_json::from_str(json).context("--closed-loop-json")?;
+        return crate::process_loop::run(args, &scenario, &options, &loop_options);
+    }
+    let mut node_settings = NodeSettings::for_kind(options.method.local_kind());
+    node_settings.trivial = args.trivial_nodes;
+    let Connected {
+        mut transport,
+        registered,
+        ready,
+    } = connect(args, &scenario, &problem, node_settings)?;
+    let run = &args.run;
+    info!(run = %run, method = options.method.name(), "all nodes registered; coordinating");
+
+    let outcome = coordinate(&problem, &mut transport, &options);
+    let reason = match &outcome {
+        Ok(r) => format!("coordination {}", r.reason),
+        Err(e) => format!("coordinator error: {e}"),
+    };
+    // Peak memory of every process, read while the nodes are still alive.
+    let peaks = node_peaks(&registered);
+    let own_peak = peak_rss_kb(None);
+    transport.shutdown(&reason);
+    for r in transport.restarts() {
+        info!(subsystem = %r.subsystem, round = r.round, pid = r.pid, "node was restarted");
+    }
+    drop(transport);
+    if outcome.is_err() {
+        // The nodes got Shutdown (and a dead one was reaped): clean up before failing. A
+        // hung node may never leave; the supervisor stops it and removes the rest.
+        remove_leftovers(run, Duration::from_millis(500));
+    }
+    let result = outcome.context("coordination over iceoryx2")?;
+
+    let central =
+        solve_centralized(&problem, None, &default_options()).context("centralised solve")?;
+    let mut report =
+        RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
+    report.processes = process_infos(&registered, &ready, &peaks, own_peak);
+    report.wall_seconds = t0.elapsed().as_secs_f64();
+    let path = args.out.join("result.json");
+    std::fs::write(&path, report.to_json())
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    info!(
+        status = %report.status,
+        iterations = report.iterations,
+        cost = report.cost,
+        centralized_cost = report.centralized_cost.unwrap_or(f64::NAN),
+        path = %path.display(),
+        "wrote result"
+    );
+    remove_leftovers(run, Duration::from_secs(2));
+    Ok(if report.converged {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(crate::report::EXIT_NOT_CONVERGED)
+    })
+}
+
+/// The nodes of a run, registered and set up.
+pub(crate) struct Connected {
+    /// The transport to them.
+    pub(crate) transport: Iceoryx2Transport,
+    /// Their registrations (pids).
+    pub(crate) registered: Vec<Register>,
+    /// Their `Ready` (setup times).
+    pub(crate) ready: Vec<Ready>,
+}
+
+/// Creates the services of the run of `args`, waits for every node to register, sends
+/// `Setup` (the scenario and `node_settings`) and waits until each is ready. On an error
+/// the nodes that came are told to stop and the run's files are removed.
+pub(crate) fn connect(
+    args: &CoordinatorArgs,
+    scenario: &Scenario,
+    problem: &Problem,
+    node_settings: NodeSettings,
+) -> Result<Connected> {
+    let wait = seconds("wait-seconds", args.wait_seconds)?;
+    let round = seconds("round-seconds", args.round_seconds)?;
     let scenario_toml = scenario
         .to_toml()
         .context("cannot write the scenario for the nodes")?;
-    let mut node_settings = NodeSettings::for_kind(options.method.local_kind());
-    node_settings.trivial = args.trivial_nodes;
     let settings = node_settings.encode();
     let run = &args.run;
 
-    let specs = node_specs(&problem);
+    let specs = node_specs(problem);
     let link_options = CoordinatorOptions {
         control_max_bytes: (scenario_toml.len() + settings.len() + 4096)
             .max(CoordinatorOptions::default().control_max_bytes),
         ..CoordinatorOptions::default()
     };
     let link = create_link(run, &specs, &link_options)?;
-    let mut transport =
-        Iceoryx2Transport::new(link, &problem, round).with_restarts(RestartPolicy {
-            max_per_node: args.restarts,
-            wait,
-            scenario_toml: scenario_toml.clone(),
-            settings: settings.clone(),
-        });
+    let mut transport = Iceoryx2Transport::new(link, problem, round).with_restarts(RestartPolicy {
+        max_per_node: args.restarts,
+        wait,
+        scenario_toml: scenario_toml.clone(),
+        settings: settings.clone(),
+    });
     let names: Vec<String> = specs.iter().map(|s| s.subsystem.to_string()).collect();
     info!(run = %run, scenario = %scenario.name, nodes = ?names, "waiting for the nodes to register");
     let registered = transport
@@ -168,42 +251,28 @@ pub fn run(args: &CoordinatorArgs) -> Result<ExitCode> {
             return Err(e);
         }
     };
-    info!(run = %run, method = options.method.name(), "all nodes registered; coordinating");
+    Ok(Connected {
+        transport,
+        registered,
+        ready,
+    })
+}
 
-    let outcome = coordinate(&problem, &mut transport, &options);
-    let reason = match &outcome {
-        Ok(r) => format!("coordination {}", r.reason),
-        Err(e) => format!("coordinator error: {e}"),
-    };
-    // Peak memory of every process, read while the nodes are still alive.
-    let peaks: Vec<(u32, Option<u64>)> = registered
-        .iter()
-        .map(|r| (r.pid, peak_rss_kb(Some(r.pid))))
-        .collect();
-    let own_peak = peak_rss_kb(None);
-    transport.shutdown(&reason);
-    for r in transport.restarts() {
-        info!(subsystem = %r.subsystem, round = r.round, pid = r.pid, "node was restarted");
-    }
-    drop(transport);
-    if outcome.is_err() {
-        // The nodes got Shutdown (and a dead one was reaped): clean up before failing. A
-        // hung node may never leave; the supervisor stops it and removes the rest.
-        remove_leftovers(run, Duration::from_millis(500));
-    }
-    let result = outcome.context("coordination over iceoryx2")?;
-
-    let central =
-        solve_centralized(&problem, None, &default_options()).context("centralised solve")?;
-    let mut report =
-        RunResult::from_coordination(&problem, &result).with_centralized(&problem, &central);
-    report.processes.push(ProcessInfo {
+/// The coordinator (with its peak memory `own_peak`) and every registered node (with
+/// its peak memory from `peaks`, by pid, and its setup time from `ready`).
+pub(crate) fn process_infos(
+    registered: &[Register],
+    ready: &[Ready],
+    peaks: &[(u32, Option<u64>)],
+    own_peak: Option<u64>,
+) -> Vec<ProcessInfo> {
+    let mut out = vec![ProcessInfo {
         name: "coordinator".into(),
         pid: std::process::id(),
         peak_rss_kb: own_peak,
         setup_seconds: None,
-    });
-    report.processes.extend(registered.iter().map(|r| {
+    }];
+    out.extend(registered.iter().map(|r| {
         ProcessInfo {
             name: r.subsystem.to_string(),
             pid: r.pid,
@@ -217,24 +286,15 @@ pub fn run(args: &CoordinatorArgs) -> Result<ExitCode> {
                 .map(|s| s.setup_micros as f64 * 1e-6),
         }
     }));
-    report.wall_seconds = t0.elapsed().as_secs_f64();
-    let path = args.out.join("result.json");
-    std::fs::write(&path, report.to_json())
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    info!(
-        status = %report.status,
-        iterations = report.iterations,
-        cost = report.cost,
-        centralized_cost = report.centralized_cost.unwrap_or(f64::NAN),
-        path = %path.display(),
-        "wrote result"
-    );
-    remove_leftovers(run, Duration::from_secs(2));
-    Ok(if report.converged {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(crate::report::EXIT_NOT_CONVERGED)
-    })
+    out
+}
+
+/// The peak memory of every registered node, by pid (read while they are alive).
+pub(crate) fn node_peaks(registered: &[Register]) -> Vec<(u32, Option<u64>)> {
+    registered
+        .iter()
+        .map(|r| (r.pid, peak_rss_kb(Some(r.pid))))
+        .collect()
 }
 
 /// Creates the services of `run` once it is ours ([`claim_run`]). Services of a dead run
@@ -285,7 +345,7 @@ fn claim_run(run: &RunId) -> Result<()> {
 
 /// Removes the run's shared-memory leftovers once the nodes (told to shut down) are gone;
 /// gives up quietly after a short while (the last node out, or `launch`, removes them).
-fn remove_leftovers(run: &RunId, patience: Duration) {
+pub(crate) fn remove_leftovers(run: &RunId, patience: Duration) {
     let deadline = Instant::now() + patience;
     loop {
         match remove_run_leftovers(run) {

@@ -27,6 +27,12 @@ pub enum RequestKind {
     /// Report as to `Solve`, with the torques held where they are (a simulation and
     /// adjoint sweep of the local model): the exchanges of the consistent start.
     Simulate,
+    /// Closed loop, over processes: a step begins; `first` holds an arm's warm start (its
+    /// measurement comes from the plant). Answered with zeros.
+    Step,
+    /// Closed loop, over processes: the step's plan (an arm's, in `first`) goes to the
+    /// plant. Answered with zeros.
+    Commit,
 }
 
 impl RequestKind {
@@ -37,6 +43,8 @@ impl RequestKind {
             RequestKind::Tangent => "tangent",
             RequestKind::Adjoint => "adjoint",
             RequestKind::Simulate => "simulate",
+            RequestKind::Step => "step",
+            RequestKind::Commit => "commit",
         }
     }
 }
@@ -226,10 +234,18 @@ pub fn respond(local: &mut LocalProblem, r: &Request<'_>) -> Result<Response> {
     match r.kind {
         RequestKind::Solve | RequestKind::Simulate => local.enter_stage(r.stage).map_err(err)?,
         RequestKind::Tangent | RequestKind::Adjoint => local.check_stage(r.stage).map_err(err)?,
+        RequestKind::Step | RequestKind::Commit => {}
     }
     match r.kind {
         RequestKind::Solve => local.respond(r.first, r.second).map_err(err),
         RequestKind::Simulate => local.simulate(r.first, r.second).map_err(err),
+        RequestKind::Step | RequestKind::Commit => Err(Error::Transport {
+            party: r.subsystem.into(),
+            reason: format!(
+                "a {} request goes through StepTransport, not a round",
+                r.kind.name()
+            ),
+        }),
         RequestKind::Tangent | RequestKind::Adjoint => {
             let clock = subsystem_node::solver::Stopwatch::start();
             let t = if r.kind == RequestKind::Tangent {

@@ -375,7 +375,7 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             time_ratio: seconds / central_seconds,
         });
     }
-    let mpc = mpc::run(out, &say)?;
+    let mpc = mpc::run(out, args.quick, &say)?;
     let bench = Bench {
         machine: machine(),
         quick: args.quick,

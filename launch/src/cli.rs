@@ -110,12 +110,20 @@ pub enum Command {
     #[command(after_help = "Example (the coordinator of run r1 waits for it):
   launch node --run r1 --subsystem arm-2")]
     Node(subsystem_node::node::NodeArgs),
+    /// Runs the plant process of a closed loop by hand (what `launch mpc` starts: the
+    /// stand-in for the robot; docs/processes.md "The plant").
+    #[command(after_help = "Example (the coordinator of run r1 runs the loop):
+  launch plant --run r1 dual-arm-push --steps 20 --record out/mpc/plant.json")]
+    Plant(coordinator::plant_process::PlantArgs),
 }
 
 impl Command {
     /// Whether this is one process of a run (a role), which sets up its own logging.
     pub fn is_role(&self) -> bool {
-        matches!(self, Command::Coordinator(_) | Command::Node(_))
+        matches!(
+            self,
+            Command::Coordinator(_) | Command::Node(_) | Command::Plant(_)
+        )
     }
 }
 
@@ -195,6 +203,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Clean(args)) => crate::clean::run(args, quiet),
         Some(Command::Coordinator(args)) => Ok(coordinator::process::main(&args)),
         Some(Command::Node(args)) => Ok(subsystem_node::node::process::main(&args)),
+        Some(Command::Plant(args)) => Ok(coordinator::plant_process::main(&args)),
         None => run_hierarchical(cli.run, quiet),
     }
 }

@@ -73,14 +73,14 @@ struct Proc {
 
 /// How to start a process of a run: a program and its first arguments.
 #[derive(Debug, Clone)]
-struct Program {
+pub(crate) struct Program {
     path: PathBuf,
     args: Vec<&'static str>,
 }
 
 impl Program {
     /// This executable in `role`.
-    fn role(role: &'static str) -> Result<Self> {
+    pub(crate) fn role(role: &'static str) -> Result<Self> {
         let path = std::env::current_exe().context("cannot find the launch executable")?;
         Ok(Self {
             path,
@@ -90,7 +90,7 @@ impl Program {
 
     /// The node program: `ARMADA_NODE_PROGRAM` if set (it must exist), else this
     /// executable as `launch node`.
-    fn node() -> Result<Self> {
+    pub(crate) fn node() -> Result<Self> {
         match std::env::var_os(NODE_PROGRAM) {
             Some(path) => {
                 let path = PathBuf::from(path);
@@ -106,7 +106,7 @@ impl Program {
         }
     }
 
-    fn command(&self) -> Command {
+    pub(crate) fn command(&self) -> Command {
         let mut c = Command::new(&self.path);
         c.args(&self.args);
         c
@@ -207,9 +207,126 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         .collect();
     names.push("object".into());
 
-    // Children log at launch's level unless RUST_LOG says otherwise.
-    let rust_log =
-        std::env::var("RUST_LOG").unwrap_or_else(|_| if quiet { "error" } else { "warn" }.into());
+    let rust_log = child_log(quiet);
+    let mut c = coordinator_program.command();
+    // Every coordination setting in one JSON argument: no flag mapping to keep in step
+    // with the methods.
+    let json = serde_json::to_string(&options).context("encoding the coordination options")?;
+    c.arg(&args.scenario)
+        .arg("--options-json")
+        .arg(json)
+        .arg("--out")
+        .arg(&args.out)
+        .env("ARMADA_RUN", run.as_str())
+        .env("ARMADA_RESTARTS", max_restarts.to_string())
+        .env("RUST_LOG", crate::progress::coordinator_log(&rust_log));
+    if args.trivial_nodes {
+        c.arg("--trivial-nodes");
+    }
+    let ended = run_processes(
+        &run,
+        c,
+        &names,
+        &node_program,
+        &rust_log,
+        max_restarts,
+        Vec::new(),
+    )?;
+    let code = match ended.check()? {
+        Ok(code) => code,
+        Err(interrupted) => return Ok(interrupted),
+    };
+    let path = args.out.join("result.json");
+    let result = read_result(&path)?;
+    crate::outputs::finish(&result, &path, &problem, options.tolerance, quiet)?;
+    if !quiet && !ended.restarted.is_empty() {
+        println!("restarted       {}", ended.restarted.join("; "));
+    }
+    Ok(if code == Some(0) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(coordinator::report::EXIT_NOT_CONVERGED)
+    })
+}
+
+fn read_result(path: &Path) -> Result<RunResult> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("cannot read the coordinator's {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("cannot parse {}", path.display()))
+}
+
+/// The log filter of a run's children: launch's level unless `RUST_LOG` says otherwise.
+pub(crate) fn child_log(quiet: bool) -> String {
+    std::env::var("RUST_LOG").unwrap_or_else(|_| if quiet { "error" } else { "warn" }.into())
+}
+
+/// How the processes of a run ended.
+#[derive(Debug)]
+pub(crate) struct Ended {
+    /// The run.
+    pub run: RunId,
+    /// The coordinator's exit status.
+    pub coordinator: Option<ExitStatus>,
+    /// The first other process that failed on its own (not stopped by `launch`).
+    pub first_failure: Option<String>,
+    /// The signal that stopped the run.
+    pub interrupted: Option<i32>,
+    /// What was restarted, for the summary.
+    pub restarted: Vec<String>,
+    /// Every process's name and pid (the last incarnation's).
+    pub pids: Vec<(String, u32)>,
+}
+
+impl Ended {
+    /// The pid of process `name`.
+    pub(crate) fn pid_of(&self, name: &str) -> Option<u32> {
+        self.pids.iter().find(|(n, _)| n == name).map(|(_, p)| *p)
+    }
+
+    /// The coordinator's exit code, 0 or 3 (converged, or ran and did not converge); an
+    /// error naming the first process that failed otherwise; `Ok(Err(status))` when a
+    /// signal stopped the run (launch exits with 128 + its number).
+    pub(crate) fn check(&self) -> Result<std::result::Result<Option<i32>, ExitCode>> {
+        let run = &self.run;
+        if let Some(sig) = self.interrupted {
+            eprintln!("launch: interrupted by signal {sig}; stopped every process of run {run}");
+            return Ok(Err(ExitCode::from(128 + u8::try_from(sig).unwrap_or(0))));
+        }
+        let code = self.coordinator.and_then(|s| s.code());
+        match code {
+            Some(0) | Some(3) => {}
+            _ => {
+                let how = self
+                    .coordinator
+                    .map(describe)
+                    .unwrap_or_else(|| "no status".into());
+                match &self.first_failure {
+                    Some(f) => bail!("run {run} failed: {f}; the coordinator ended with {how}"),
+                    None => bail!("run {run} failed: the coordinator ended with {how}"),
+                }
+            }
+        }
+        if let Some(f) = &self.first_failure {
+            warn!(run = %run, "{f}");
+        }
+        Ok(Ok(code))
+    }
+}
+
+/// Spawns the coordinator (`coordinator`, its command ready), one node per name in
+/// `names` and the `extra` processes (never respawned) of `run`, supervises them until
+/// every one has exited, removes the run's shared memory.
+pub(crate) fn run_processes(
+    run: &RunId,
+    coordinator: Command,
+    names: &[String],
+    node_program: &Program,
+    rust_log: &str,
+    max_restarts: u32,
+    extra: Vec<(String, Command)>,
+) -> Result<Ended> {
+    let run = run.clone();
+    let rust_log = rust_log.to_owned();
     let (tx, rx) = mpsc::channel();
     let mut signals =
         Signals::new([SIGINT, SIGTERM]).context("cannot install the SIGINT/SIGTERM handler")?;
@@ -228,26 +345,15 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     info!(run = %run, nodes = ?names, "starting the processes of the run");
     let mut procs: Vec<Proc> = Vec::new();
     let spawned = (|| -> Result<()> {
-        let mut c = coordinator_program.command();
-        // Every coordination setting in one JSON argument: no flag mapping to keep in step
-        // with the methods.
-        let json = serde_json::to_string(&options).context("encoding the coordination options")?;
-        c.arg(&args.scenario)
-            .arg("--options-json")
-            .arg(json)
-            .arg("--out")
-            .arg(&args.out)
-            .env("ARMADA_RUN", run.as_str())
-            .env("ARMADA_RESTARTS", max_restarts.to_string())
-            .env("RUST_LOG", crate::progress::coordinator_log(&rust_log));
-        if args.trivial_nodes {
-            c.arg("--trivial-nodes");
-        }
-        procs.push(spawn("coordinator", c, 0, &tx)?);
-        for name in &names {
-            let c = node_command(&node_program, &run, name, &rust_log, 0);
+        procs.push(spawn("coordinator", coordinator, 0, &tx)?);
+        for name in names {
+            let c = node_command(node_program, &run, name, &rust_log, 0);
             let index = procs.len();
             procs.push(spawn(name, c, index, &tx)?);
+        }
+        for (name, c) in extra {
+            let index = procs.len();
+            procs.push(spawn(&name, c, index, &tx)?);
         }
         Ok(())
     })();
@@ -257,6 +363,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         run: run.clone(),
         rust_log: rust_log.clone(),
         max: max_restarts,
+        nodes: names.len(),
         used: vec![0; procs.len()],
         done: Vec::new(),
         retired: Vec::new(),
@@ -279,9 +386,6 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         Err(e) => warn!(run = %run, error = %e, "could not remove the run's shared memory"),
     }
     spawned?;
-    let interrupted = supervised;
-
-    let coordinator = &procs[0];
     let first_failure = procs
         .iter()
         .skip(1)
@@ -293,44 +397,17 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
                 describe(p.status.expect("checked"))
             )
         });
-    if let Some(sig) = interrupted {
-        eprintln!("launch: interrupted by signal {sig}; stopped every process of run {run}");
-        return Ok(ExitCode::from(128 + u8::try_from(sig).unwrap_or(0)));
-    }
-    let code = coordinator.status.and_then(|s| s.code());
-    match code {
-        Some(0) | Some(3) => {}
-        _ => {
-            let how = coordinator
-                .status
-                .map(describe)
-                .unwrap_or_else(|| "no status".into());
-            match first_failure {
-                Some(f) => bail!("run {run} failed: {f}; the coordinator ended with {how}"),
-                None => bail!("run {run} failed: the coordinator ended with {how}"),
-            }
-        }
-    }
-    if let Some(f) = first_failure {
-        warn!(run = %run, "{f}");
-    }
-    let path = args.out.join("result.json");
-    let result = read_result(&path)?;
-    crate::outputs::finish(&result, &path, &problem, options.tolerance, quiet)?;
-    if !quiet && !respawn.done.is_empty() {
-        println!("restarted       {}", respawn.done.join("; "));
-    }
-    Ok(if code == Some(0) {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(coordinator::report::EXIT_NOT_CONVERGED)
+    Ok(Ended {
+        run,
+        coordinator: procs[0].status,
+        first_failure,
+        interrupted: supervised,
+        restarted: respawn.done,
+        pids: procs
+            .iter()
+            .map(|p| (p.name.clone(), p.child.id()))
+            .collect(),
     })
-}
-
-fn read_result(path: &Path) -> Result<RunResult> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read the coordinator's {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("cannot parse {}", path.display()))
 }
 
 /// The command of node `name`; `incarnation` counts its restarts.
@@ -357,6 +434,8 @@ struct Respawn {
     rust_log: String,
     /// Restarts allowed per node.
     max: u32,
+    /// Nodes (processes 1 ..= nodes; the processes after them are never respawned).
+    nodes: usize,
     /// Restarts used, per process index.
     used: Vec<u32>,
     /// What was restarted, for the summary.
@@ -369,7 +448,7 @@ struct Respawn {
 impl Respawn {
     /// Respawns node `i` if it may be; `true` if it did.
     fn try_respawn(&mut self, procs: &mut [Proc], i: usize) -> bool {
-        if i == 0 || self.used[i] >= self.max || procs[0].status.is_some() {
+        if i == 0 || i > self.nodes || self.used[i] >= self.max || procs[0].status.is_some() {
             return false;
         }
         let how = procs[i].status.map(describe).unwrap_or_default();

@@ -125,6 +125,7 @@ impl Link {
             shape: self.prediction,
             data: &self.staging,
             stage: 0,
+            step: 0,
             proximal_weight: 0.0,
         });
         self.request_header = msg.header().unwrap();

@@ -14,7 +14,8 @@ use crate::{
 pub struct PredictionHeader {
     /// [`PROTOCOL_VERSION`] of the sender.
     pub protocol_version: u32,
-    /// [`MessageKind`] code: `Predict`, `Tangent`, `Adjoint`, `Simulate` or `Shutdown`.
+    /// [`MessageKind`] code: `Predict`, `Tangent`, `Adjoint`, `Simulate`, `Step`, `Commit`
+    /// or `Shutdown`.
     pub kind: u32,
     /// Session nonce, from `Setup`.
     pub nonce: u64,
@@ -30,6 +31,8 @@ pub struct PredictionHeader {
     pub stage: u32,
     /// Proximal weight of the stage (0: none).
     pub proximal_weight: f64,
+    /// The closed-loop step the request belongs to (0 in an open-loop run).
+    pub step: u64,
 }
 
 /// The predictions for one subsystem and round (borrowing its payload).
@@ -51,6 +54,9 @@ pub struct Prediction<'a> {
     pub stage: u32,
     /// The stage's proximal weight (finite, at least 0).
     pub proximal_weight: f64,
+    /// The closed-loop step (0 in an open-loop run). A `Step` message starts it; a
+    /// `Commit` hands its plan to the plant.
+    pub step: u64,
 }
 
 /// A decoded coordinator -> node hot-path message.
@@ -66,6 +72,14 @@ pub enum ToNode<'a> {
     Adjoint(Prediction<'a>),
     /// Report as to a prediction, with the torques held (no solve).
     Simulate(Prediction<'a>),
+    /// Closed loop: step `step` begins. The node takes its part of the measured state from
+    /// the plant's measurement service and the warm start in the payload (an arm's `2N`
+    /// torques at the start of the first sequence, zero-padded), and answers at once.
+    Step(Prediction<'a>),
+    /// Closed loop: the step's plan is committed. An arm hands the plan in the payload
+    /// (its `2N` torques, placed as in `Step`) to the plant's plan service; every node
+    /// answers at once.
+    Commit(Prediction<'a>),
     /// Stop (sent with an empty payload).
     Shutdown {
         /// Session nonce.
@@ -82,12 +96,19 @@ impl<'a> ToNode<'a> {
     /// have the length its shape promises.
     pub fn header(&self) -> Result<PredictionHeader, WireError> {
         Ok(match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) | ToNode::Simulate(p) => {
+            ToNode::Predict(p)
+            | ToNode::Tangent(p)
+            | ToNode::Adjoint(p)
+            | ToNode::Simulate(p)
+            | ToNode::Step(p)
+            | ToNode::Commit(p) => {
                 check_len(p.shape, p.data)?;
                 let kind = match self {
                     ToNode::Tangent(_) => MessageKind::Tangent,
                     ToNode::Adjoint(_) => MessageKind::Adjoint,
                     ToNode::Simulate(_) => MessageKind::Simulate,
+                    ToNode::Step(_) => MessageKind::Step,
+                    ToNode::Commit(_) => MessageKind::Commit,
                     _ => MessageKind::Predict,
                 };
                 PredictionHeader {
@@ -100,6 +121,7 @@ impl<'a> ToNode<'a> {
                     samples: p.shape.samples,
                     stage: p.stage,
                     proximal_weight: p.proximal_weight,
+                    step: p.step,
                 }
             }
             ToNode::Shutdown {
@@ -120,9 +142,12 @@ impl<'a> ToNode<'a> {
     /// The payload to send (empty for `Shutdown`).
     pub fn payload(&self) -> &'a [f64] {
         match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) | ToNode::Simulate(p) => {
-                p.data
-            }
+            ToNode::Predict(p)
+            | ToNode::Tangent(p)
+            | ToNode::Adjoint(p)
+            | ToNode::Simulate(p)
+            | ToNode::Step(p)
+            | ToNode::Commit(p) => p.data,
             ToNode::Shutdown { .. } => &[],
         }
     }
@@ -130,9 +155,12 @@ impl<'a> ToNode<'a> {
     /// The receiver.
     pub fn subsystem(&self) -> SubsystemId {
         match *self {
-            ToNode::Predict(p) | ToNode::Tangent(p) | ToNode::Adjoint(p) | ToNode::Simulate(p) => {
-                p.subsystem
-            }
+            ToNode::Predict(p)
+            | ToNode::Tangent(p)
+            | ToNode::Adjoint(p)
+            | ToNode::Simulate(p)
+            | ToNode::Step(p)
+            | ToNode::Commit(p) => p.subsystem,
             ToNode::Shutdown { subsystem, .. } => subsystem,
         }
     }
@@ -150,6 +178,10 @@ pub enum PredictionKind {
     Adjoint,
     /// [`ToNode::Simulate`]: report with the torques held.
     Simulate,
+    /// [`ToNode::Step`]: a closed-loop step begins.
+    Step,
+    /// [`ToNode::Commit`]: hand the step's plan to the plant.
+    Commit,
 }
 
 impl PredictionKind {
@@ -160,6 +192,8 @@ impl PredictionKind {
             PredictionKind::Tangent => ToNode::Tangent(prediction),
             PredictionKind::Adjoint => ToNode::Adjoint(prediction),
             PredictionKind::Simulate => ToNode::Simulate(prediction),
+            PredictionKind::Step => ToNode::Step(prediction),
+            PredictionKind::Commit => ToNode::Commit(prediction),
         }
     }
 }
@@ -178,7 +212,9 @@ pub fn decode<'a>(
         Some(MessageKind::Predict)
         | Some(MessageKind::Tangent)
         | Some(MessageKind::Adjoint)
-        | Some(MessageKind::Simulate) => true,
+        | Some(MessageKind::Simulate)
+        | Some(MessageKind::Step)
+        | Some(MessageKind::Commit) => true,
         Some(MessageKind::Shutdown) => false,
         _ => {
             return Err(WireError::UnexpectedKind {
@@ -206,8 +242,11 @@ pub fn decode<'a>(
             data: payload,
             stage: header.stage,
             proximal_weight: header.proximal_weight,
+            step: header.step,
         };
         match kind {
+            Some(MessageKind::Step) => ToNode::Step(p),
+            Some(MessageKind::Commit) => ToNode::Commit(p),
             Some(MessageKind::Tangent) => ToNode::Tangent(p),
             Some(MessageKind::Adjoint) => ToNode::Adjoint(p),
             Some(MessageKind::Simulate) => ToNode::Simulate(p),

@@ -257,6 +257,43 @@ pub enum LinkError {
     #[error("termination requested by signal while waiting")]
     Interrupted,
 
+    /// The plant process of the closed loop died (found dead by the liveness scan).
+    #[error("the plant process died")]
+    PlantDied,
+
+    /// The coordinator process died while the plant waited for it.
+    #[error("the coordinator process died")]
+    CoordinatorDied,
+
+    /// No report came from the plant (or command from the coordinator) in time.
+    #[error("nothing from the {peer} within {waited_ms} ms ({what})")]
+    PeerSilent {
+        /// `plant` or `coordinator`.
+        peer: &'static str,
+        /// What was waited for.
+        what: String,
+        /// How long.
+        waited_ms: u128,
+    },
+
+    /// A message on a plant channel failed a check; `source` says which.
+    #[error("invalid message on {service}: {source}")]
+    InvalidPlantMessage {
+        /// The service.
+        service: String,
+        /// The failed check.
+        source: WireError,
+    },
+
+    /// A node found no measurement of its step from the plant.
+    #[error("no measurement of step {step} for {subsystem} from the plant")]
+    NoMeasurement {
+        /// The subsystem.
+        subsystem: SubsystemId,
+        /// The step.
+        step: u64,
+    },
+
     /// A message from `subsystem` failed a check (version, kind, shape, length, status,
     /// registration); `source` says which. The coordinator's waits return it, so that the
     /// error names the sender.

@@ -17,12 +17,15 @@ mod error;
 pub mod ipc;
 pub mod naming;
 pub mod node_to_coordinator;
+pub mod plant;
 
 pub use coordinator_to_node::{
     ControlToNode, Prediction, PredictionHeader, PredictionKind, Setup, Shutdown, ToNode,
 };
 pub use error::{IpcKind, LinkError, ProtocolError, WireError};
-pub use naming::{run_config, service_name, Channel, RunId, SubsystemId};
+pub use naming::{
+    plant_service_name, run_config, service_name, Channel, PlantChannel, RunId, SubsystemId,
+};
 pub use node_to_coordinator::{
     Answer, ControlToCoordinator, Ready, Register, Response, ResponseHeader, SolveStatus,
     SolveSummary,
@@ -31,8 +34,10 @@ pub use node_to_coordinator::{
 /// Version of this protocol; bump on any change of a header, a control message, a name
 /// or of who is notified when (5: `Setup` also notifies the node's predictions event, the
 /// one event a node waits on; 6: predictions carry the continuation stage and its
-/// proximal weight; 7: responses carry the CPU time of the node's computation).
-pub const PROTOCOL_VERSION: u32 = 7;
+/// proximal weight; 7: responses carry the CPU time of the node's computation; 8: the
+/// closed loop: requests carry their step, the `Step` and `Commit` messages, the plant's
+/// services).
+pub const PROTOCOL_VERSION: u32 = 8;
 
 /// The `kind` field of both hot-path headers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -60,6 +65,12 @@ pub enum MessageKind {
     /// sweep of its local model, no solve (the exchanges of the consistent start).
     /// Added in protocol version 3.
     Simulate = 6,
+    /// Coordinator -> node: a closed-loop step begins (see `ToNode::Step`). Added in
+    /// protocol version 8.
+    Step = 7,
+    /// Coordinator -> node: the step's plan is committed (see `ToNode::Commit`). Added in
+    /// protocol version 8.
+    Commit = 8,
 }
 
 impl MessageKind {
@@ -77,6 +88,8 @@ impl MessageKind {
             4 => Some(MessageKind::Tangent),
             5 => Some(MessageKind::Adjoint),
             6 => Some(MessageKind::Simulate),
+            7 => Some(MessageKind::Step),
+            8 => Some(MessageKind::Commit),
             _ => None,
         }
     }

@@ -209,6 +209,40 @@ pub fn service_name(run: &RunId, channel: Channel, subsystem: &SubsystemId) -> S
     format!("armada/{run}/{channel}/{subsystem}")
 }
 
+/// The services of a closed loop's plant (docs/processes.md "The plant"); the plant
+/// creates them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PlantChannel {
+    /// Plant -> node, per subsystem: measurements ([`crate::plant::PlantHeader`] + `[f64]`).
+    Measurement,
+    /// Arm node -> plant, per arm: plans ([`crate::plant::PlantHeader`] + `[f64]`).
+    Plan,
+    /// Coordinator -> plant: bincode [`crate::plant::ToPlant`] (`[u8]`).
+    Command,
+    /// Plant -> coordinator: bincode [`crate::plant::FromPlant`] (`[u8]`).
+    Report,
+}
+
+/// The names of the plant's services: `armada/<run>/plant_measurement/<subsystem>`,
+/// `armada/<run>/plant_plan/<arm>`, `armada/<run>/plant_command`,
+/// `armada/<run>/plant_report`.
+pub fn plant_service_name(
+    run: &RunId,
+    channel: PlantChannel,
+    subsystem: Option<SubsystemId>,
+) -> String {
+    let segment = match channel {
+        PlantChannel::Measurement => "plant_measurement",
+        PlantChannel::Plan => "plant_plan",
+        PlantChannel::Command => "plant_command",
+        PlantChannel::Report => "plant_report",
+    };
+    match subsystem {
+        Some(s) => format!("armada/{run}/{segment}/{s}"),
+        None => format!("armada/{run}/{segment}"),
+    }
+}
+
 /// The iceoryx2 config of a run: defaults plus `global.prefix` = [`RunId::prefix`], and
 /// no sweep for dead nodes when an iceoryx2 node is created or dropped.
 ///

@@ -58,7 +58,7 @@ proptest! {
         samples in prop_oneof![Just(4u32), any::<u32>()],
         len in 0usize..40,
     ) {
-        let h = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, stage: 0, proximal_weight: 0.0 };
+        let h = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, stage: 0, proximal_weight: 0.0, step: 0 };
         let payload = vec![0.0; len];
         match coordinator_to_node::decode(&h, &payload, &expected()) {
             Ok(_) => {
@@ -170,7 +170,7 @@ proptest! {
             round: if at_least { RoundRule::AtLeast(round / 2) } else { RoundRule::Exactly(3) },
             ..expected()
         };
-        let p = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, stage: reserved, proximal_weight: weight };
+        let p = PredictionHeader { protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples, stage: reserved, proximal_weight: weight, step: round };
         let _ = coordinator_to_node::decode(&p, &payload, &expected);
         let r = ResponseHeader {
             protocol_version: version, kind, nonce, round, subsystem, n_sequences, samples,

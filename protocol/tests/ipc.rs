@@ -71,7 +71,9 @@ fn node_main(run: RunId, subsystem: SubsystemId) -> Result<u64, ProtocolError> {
                         ToNode::Predict(p)
                         | ToNode::Tangent(p)
                         | ToNode::Adjoint(p)
-                        | ToNode::Simulate(p) => (p.round, p.data[0]),
+                        | ToNode::Simulate(p)
+                        | ToNode::Step(p)
+                        | ToNode::Commit(p) => (p.round, p.data[0]),
                         ToNode::Shutdown { .. } => return Ok(answered),
                     };
                 drop(p);

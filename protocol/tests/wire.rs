@@ -1,9 +1,11 @@
 //! Names, encode/decode round trips, and every decoder's rejections.
 
+use protocol::plant::{measurement_len, FromPlant, PlantHeader, PlantKind, ToPlant};
 use protocol::{
-    coordinator_to_node, node_to_coordinator, service_name, Channel, ControlToCoordinator,
-    ControlToNode, Expected, MessageKind, Prediction, Register, Response, RoundRule, RunId, Setup,
-    Shape, Shutdown, SolveStatus, SolveSummary, SubsystemId, ToNode, WireError, PROTOCOL_VERSION,
+    coordinator_to_node, node_to_coordinator, plant_service_name, service_name, Channel,
+    ControlToCoordinator, ControlToNode, Expected, MessageKind, PlantChannel, Prediction,
+    PredictionKind, Register, Response, RoundRule, RunId, Setup, Shape, Shutdown, SolveStatus,
+    SolveSummary, SubsystemId, ToNode, WireError, PROTOCOL_VERSION,
 };
 
 fn arm(i: u32) -> SubsystemId {
@@ -94,6 +96,7 @@ fn prediction_round_trip_and_rejections() {
         shape,
         data: &data,
         stage: 3,
+        step: 0,
         proximal_weight: 0.125,
     });
     let header = msg.header().unwrap();
@@ -232,6 +235,7 @@ fn prediction_round_trip_and_rejections() {
         shape,
         data: &data[..3],
         stage: 0,
+        step: 0,
         proximal_weight: 0.0,
     });
     assert_eq!(
@@ -523,6 +527,7 @@ fn tangent_and_adjoint_round_trips_keep_their_kinds() {
             shape,
             data: &data,
             stage: 0,
+            step: 0,
             proximal_weight: 0.0,
         };
         let msg = if kind == MessageKind::Tangent {
@@ -540,4 +545,113 @@ fn tangent_and_adjoint_round_trips_keep_their_kinds() {
         // The shape checks apply as to a prediction.
         assert!(coordinator_to_node::decode(&header, &data[..10], &exp).is_err());
     }
+}
+
+#[test]
+fn step_and_commit_round_trips_carry_their_step() {
+    let shape = Shape::new(2, 3);
+    let data: Vec<f64> = (0..12).map(f64::from).collect();
+    for kind in [PredictionKind::Step, PredictionKind::Commit] {
+        let msg = kind.message(Prediction {
+            nonce: NONCE,
+            round: 9,
+            subsystem: arm(2),
+            shape,
+            data: &data,
+            stage: 0,
+            step: 17,
+            proximal_weight: 0.0,
+        });
+        let header = msg.header().unwrap();
+        assert_eq!(header.step, 17);
+        let code = if kind == PredictionKind::Step { 7 } else { 8 };
+        assert_eq!(header.kind, code);
+        let exp = expected(arm(2), RoundRule::AtLeast(9), shape);
+        let back = coordinator_to_node::decode(&header, &data, &exp).unwrap();
+        assert_eq!(back, msg);
+        match back {
+            ToNode::Step(p) | ToNode::Commit(p) => assert_eq!(p.step, 17),
+            other => panic!("{kind:?} came back as {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn plant_samples_are_checked_and_plant_messages_round_trip() {
+    let data = [0.1, 0.2, 0.3, 0.4, 1.0, 2.0, 3.0, 4.0];
+    assert_eq!(measurement_len(arm(1)), 8);
+    assert_eq!(measurement_len(SubsystemId::Object), 4);
+    let h = PlantHeader::new(PlantKind::Measurement, NONCE, 3, arm(1), data.len());
+    assert_eq!(h.step, 3);
+    h.check(&data, PlantKind::Measurement, NONCE, arm(1), 8)
+        .unwrap();
+    assert_eq!(
+        h.check(&data, PlantKind::Plan, NONCE, arm(1), 8),
+        Err(WireError::UnexpectedKind {
+            kind: PlantKind::Measurement as u32,
+            channel: "plant"
+        })
+    );
+    assert_eq!(
+        h.check(&data, PlantKind::Measurement, NONCE + 1, arm(1), 8),
+        Err(WireError::NonceMismatch {
+            expected: NONCE + 1,
+            got: NONCE
+        })
+    );
+    assert_eq!(
+        h.check(&data, PlantKind::Measurement, NONCE, arm(2), 8),
+        Err(WireError::SubsystemMismatch {
+            expected: arm(2),
+            got: arm(1)
+        })
+    );
+    assert_eq!(
+        h.check(&data[..4], PlantKind::Measurement, NONCE, arm(1), 8),
+        Err(WireError::PayloadLength {
+            expected: 8,
+            got: 4
+        })
+    );
+    let mut nan = data;
+    nan[2] = f64::NAN;
+    let err = h
+        .check(&nan, PlantKind::Measurement, NONCE, arm(1), 8)
+        .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("non-finite number in the plant sample of arm-1 for step 3"),
+        "{err}"
+    );
+    let old = PlantHeader {
+        protocol_version: 7,
+        ..h
+    };
+    assert!(matches!(
+        old.check(&data, PlantKind::Measurement, NONCE, arm(1), 8),
+        Err(WireError::VersionMismatch { theirs: 7, .. })
+    ));
+    for m in [
+        ToPlant::Start { nonce: NONCE },
+        ToPlant::Advance { step: 4 },
+        ToPlant::Stop {
+            reason: "done".into(),
+        },
+    ] {
+        assert_eq!(ToPlant::decode(&m.encode().unwrap()).unwrap(), m);
+    }
+    let r = FromPlant::Measured {
+        step: 2,
+        state: data.to_vec(),
+    };
+    assert_eq!(FromPlant::decode(&r.encode().unwrap()).unwrap(), r);
+    assert!(FromPlant::decode(&[1, 2, 3]).is_err());
+    assert_eq!(
+        plant_service_name(&RunId::new("r1").unwrap(), PlantChannel::Plan, Some(arm(2))),
+        "armada/r1/plant_plan/arm-2"
+    );
+    assert_eq!(
+        plant_service_name(&RunId::new("r1").unwrap(), PlantChannel::Command, None),
+        "armada/r1/plant_command"
+    );
 }

@@ -21,6 +21,10 @@ pub struct NodeSettings {
     /// without solving (the floor of a round: transport and wake-ups alone).
     #[serde(default)]
     pub trivial: bool,
+    /// A closed loop: the node opens the plant's services after `Setup` and serves the
+    /// `Step` and `Commit` requests.
+    #[serde(default)]
+    pub closed_loop: bool,
 }
 
 impl NodeSettings {
@@ -31,6 +35,7 @@ impl NodeSettings {
             local_kind: kind,
             solver: crate::local::default_options(kind),
             trivial: false,
+            closed_loop: false,
         }
     }
 

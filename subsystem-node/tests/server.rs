@@ -95,6 +95,7 @@ fn the_server_answers_as_its_local_problem_does() {
             shape: protocol::Shape::new(2, (first.len() / 2) as u32),
             data: &d,
             stage: 0,
+            step: 0,
             proximal_weight: 0.0,
         });
         (msg.header().unwrap(), d)
@@ -132,6 +133,44 @@ fn a_failed_computation_is_reported_and_ends_the_service() {
             "{source}"
         ),
         other => panic!("expected the round's error, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_closed_loop_request_in_an_open_loop_run_is_refused() {
+    let p = problem("dual-arm");
+    let (first, second) = predictions(&p, Subsystem::Arm(0), LocalKind::ObjectAware);
+    let (end, server) = serve(Subsystem::Arm(0), WAIT);
+    set_up(&end, "dual-arm", LocalKind::ObjectAware);
+    end.request(MessageKind::Step, 1, &first, &second, 0, 0.0)
+        .unwrap();
+    let (h, _) = response(&end);
+    assert_eq!(WireStatus::from_code(h.status).unwrap(), WireStatus::Failed);
+    match server.join().unwrap() {
+        Err(subsystem_node::Error::Round { round: 1, source }) => assert!(
+            source
+                .to_string()
+                .contains("a closed-loop request for step 0 in an open-loop run"),
+            "{source}"
+        ),
+        other => panic!("expected the round's error, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_closed_loop_node_on_a_link_without_a_plant_stops_in_setup() {
+    let (link, end) = pair(codec::wire_id(Subsystem::Object));
+    let server = std::thread::spawn(move || Server::new(link, WAIT).serve());
+    let toml = common::scenario("dual-arm").to_toml().unwrap();
+    let mut settings = NodeSettings::for_kind(LocalKind::ObjectAware);
+    settings.closed_loop = true;
+    end.setup(&toml, &settings.encode()).unwrap();
+    match server.join().unwrap() {
+        Err(e) => assert!(
+            e.to_string().contains("opening the plant's services"),
+            "{e}"
+        ),
+        other => panic!("expected an error, got {other:?}"),
     }
 }
 

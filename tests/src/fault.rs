@@ -331,4 +331,16 @@ impl Link for FaultyLink {
         }
         self.inner.send_response(answer)
     }
+
+    fn open_plant(&mut self, plan_len: usize) -> Result<(), ProtocolError> {
+        self.inner.open_plant(plan_len)
+    }
+
+    fn measurement(&self, step: u64) -> Result<Vec<f64>, ProtocolError> {
+        self.inner.measurement(step)
+    }
+
+    fn send_plan(&self, step: u64, torques: &[f64]) -> Result<(), ProtocolError> {
+        self.inner.send_plan(step, torques)
+    }
 }

@@ -1,7 +1,9 @@
-//! The `mpc` section of `launch bench`: the closed loop of `dual-arm-push` (its 20 steps)
-//! by spawning `launch mpc` (this executable) and reading its `mpc.json`; converged, and
-//! as the real-time iteration (one outer iteration per step) against the converged
-//! centralised loop, and paced by the wall clock over 50 steps (`--realtime`).
+//! The `mpc` section of `launch bench`: closed loops by spawning `launch mpc` (this
+//! executable) and reading its `mpc.json`. `dual-arm-push` (its 20 steps) as processes
+//! and in-process, side by side; as processes the real-time iteration (one outer
+//! iteration per step) against the converged centralised loop; in-process paced by the
+//! wall clock over 50 steps (`--realtime`); and, unless `--quick`, `ring-16` with the same
+//! push as processes.
 
 use std::path::Path;
 use std::process::Command;
@@ -13,10 +15,10 @@ use serde_json::Value;
 /// The scenario of the section.
 const SCENARIO: &str = "dual-arm-push";
 
-/// The closed loop's figures.
+/// One closed loop's figures.
 #[derive(Debug, Serialize)]
-pub struct MpcBench {
-    scenario: &'static str,
+pub struct LoopFigures {
+    scenario: String,
     /// Where the subsystems ran (`in-process` or `iceoryx2`).
     transport: String,
     steps: usize,
@@ -38,14 +40,41 @@ pub struct MpcBench {
     closed_loop_cost_gap: f64,
     /// The largest difference of the applied torques (N m).
     max_applied_torque_difference: f64,
-    /// The real-time iteration (one outer iteration per step): `J_cl`, its relative gap
-    /// to the converged centralised loop's, the largest applied torque difference (N m)
-    /// and the median warm-step solve time (s).
-    rti_closed_loop_cost: f64,
-    rti_closed_loop_cost_gap: f64,
-    rti_max_applied_torque_difference: f64,
-    rti_warm_solve_median: f64,
-    /// Paced by the wall clock (`--realtime`, one `T` per step) over
+}
+
+impl LoopFigures {
+    fn of(r: &Value) -> Self {
+        let warm = &r["warm_steps"];
+        let first = &r["steps"][0];
+        Self {
+            scenario: r["scenario"].as_str().unwrap_or("unknown").into(),
+            transport: r["transport"].as_str().unwrap_or("unknown").into(),
+            steps: r["steps"].as_array().map_or(0, Vec::len),
+            warm_solve_median: number(&warm["solve_seconds"]["median"]),
+            warm_solve_p95: number(&warm["solve_seconds"]["p95"]),
+            warm_solve_max: number(&warm["solve_seconds"]["max"]),
+            warm_iterations_mean: number(&warm["mean_iterations"]),
+            warm_iterations_max: warm["max_iterations"].as_u64().unwrap_or(0),
+            first_solve_seconds: number(&first["solve_seconds"]),
+            first_iterations: first["iterations"].as_u64().unwrap_or(0),
+            deadline_misses: r["deadline_misses"].as_u64().unwrap_or(0),
+            closed_loop_cost: number(&r["closed_loop_cost"]),
+            centralized_closed_loop_cost: number(&r["centralized_closed_loop_cost"]),
+            closed_loop_cost_gap: number(&r["closed_loop_cost_gap"]),
+            max_applied_torque_difference: number(&r["max_applied_torque_difference"]),
+        }
+    }
+}
+
+/// The closed loops' figures.
+#[derive(Debug, Serialize)]
+pub struct MpcBench {
+    /// The converged loops: `dual-arm-push` as processes, the same in-process, then
+    /// (unless `--quick`) `ring-16` with the push as processes.
+    loops: Vec<LoopFigures>,
+    /// The real-time iteration as processes (one outer iteration per step).
+    rti: LoopFigures,
+    /// Paced by the wall clock (`--realtime`, one `T` per step, in-process) over
     /// [`REALTIME_STEPS`] steps: steps whose plan missed its deadline.
     realtime_steps: usize,
     realtime_misses: u64,
@@ -54,18 +83,18 @@ pub struct MpcBench {
 /// Steps of the paced run.
 const REALTIME_STEPS: usize = 50;
 
-fn launch_mpc(out: &Path, case: &str, args: &[&str]) -> Result<Value> {
+fn launch_mpc(out: &Path, case: &str, scenario: &str, args: &[&str]) -> Result<Value> {
     let exe = std::env::current_exe().context("finding the launch executable")?;
     let dir = out.join(case);
     let status = Command::new(exe)
-        .args(["mpc", SCENARIO])
+        .args(["mpc", scenario])
         .args(args)
         .args(["--quiet", "--out"])
         .arg(&dir)
         .status()
-        .with_context(|| format!("running launch mpc {SCENARIO} {}", args.join(" ")))?;
+        .with_context(|| format!("running launch mpc {scenario} {}", args.join(" ")))?;
     if !status.success() {
-        bail!("launch mpc {SCENARIO} {} failed: {status}", args.join(" "));
+        bail!("launch mpc {scenario} {} failed: {status}", args.join(" "));
     }
     let path = dir.join("mpc.json");
     let text =
@@ -77,43 +106,64 @@ fn number(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
 }
 
+/// `ring-16` with the push of `dual-arm-push`, as a scenario file in `out`.
+fn ring16_push(out: &Path) -> Result<String> {
+    let ring = subsystem_node::scenario::builtin("ring-16")?;
+    let push = subsystem_node::scenario::builtin(SCENARIO)?;
+    let mut s = ring.clone();
+    s.name = "ring-16-push".into();
+    s.plant.pushes = push.plant.pushes.clone();
+    let path = out.join("ring-16-push.toml");
+    std::fs::write(&path, s.to_toml()?).with_context(|| format!("writing {}", path.display()))?;
+    Ok(path.to_string_lossy().into_owned())
+}
+
 /// Runs the section's loops into `out/mpc*`.
-pub fn run(out: &Path, say: &dyn Fn(&str)) -> Result<MpcBench> {
+pub fn run(out: &Path, quick: bool, say: &dyn Fn(&str)) -> Result<MpcBench> {
     say(&format!(
-        "{SCENARIO}: the closed loop beside the centralised loop"
+        "{SCENARIO}: the closed loop as processes, beside the centralised loop"
     ));
-    let r = launch_mpc(out, "mpc", &[])?;
+    let mut loops = vec![LoopFigures::of(&launch_mpc(out, "mpc", SCENARIO, &[])?)];
+    say(&format!("{SCENARIO}: the same loop in-process"));
+    let in_process = ["--transport", "in-process"];
+    loops.push(LoopFigures::of(&launch_mpc(
+        out,
+        "mpc-in-process",
+        SCENARIO,
+        &in_process,
+    )?));
+    if !quick {
+        say("ring-16 with the push: the closed loop as processes");
+        let file = ring16_push(out)?;
+        loops.push(LoopFigures::of(&launch_mpc(
+            out,
+            "mpc-ring-16-push",
+            &file,
+            &[],
+        )?));
+    }
     say(&format!(
-        "{SCENARIO}: the real-time iteration, one outer iteration per step"
+        "{SCENARIO}: the real-time iteration as processes, one outer iteration per step"
     ));
-    let rti = launch_mpc(out, "mpc-rti", &["--iterations-per-step", "1"])?;
+    let rti = LoopFigures::of(&launch_mpc(
+        out,
+        "mpc-rti",
+        SCENARIO,
+        &["--iterations-per-step", "1"],
+    )?);
     say(&format!(
-        "{SCENARIO}: paced by the wall clock over {REALTIME_STEPS} steps"
+        "{SCENARIO}: paced by the wall clock over {REALTIME_STEPS} steps, in-process"
     ));
     let steps = REALTIME_STEPS.to_string();
-    let paced = launch_mpc(out, "mpc-realtime", &["--realtime", "--steps", &steps])?;
-    let warm = &r["warm_steps"];
-    let first = &r["steps"][0];
+    let paced = launch_mpc(
+        out,
+        "mpc-realtime",
+        SCENARIO,
+        &["--transport", "in-process", "--realtime", "--steps", &steps],
+    )?;
     Ok(MpcBench {
-        scenario: SCENARIO,
-        transport: r["transport"].as_str().unwrap_or("unknown").into(),
-        steps: r["steps"].as_array().map_or(0, Vec::len),
-        warm_solve_median: number(&warm["solve_seconds"]["median"]),
-        warm_solve_p95: number(&warm["solve_seconds"]["p95"]),
-        warm_solve_max: number(&warm["solve_seconds"]["max"]),
-        warm_iterations_mean: number(&warm["mean_iterations"]),
-        warm_iterations_max: warm["max_iterations"].as_u64().unwrap_or(0),
-        first_solve_seconds: number(&first["solve_seconds"]),
-        first_iterations: first["iterations"].as_u64().unwrap_or(0),
-        deadline_misses: r["deadline_misses"].as_u64().unwrap_or(0),
-        closed_loop_cost: number(&r["closed_loop_cost"]),
-        centralized_closed_loop_cost: number(&r["centralized_closed_loop_cost"]),
-        closed_loop_cost_gap: number(&r["closed_loop_cost_gap"]),
-        max_applied_torque_difference: number(&r["max_applied_torque_difference"]),
-        rti_closed_loop_cost: number(&rti["closed_loop_cost"]),
-        rti_closed_loop_cost_gap: number(&rti["closed_loop_cost_gap"]),
-        rti_max_applied_torque_difference: number(&rti["max_applied_torque_difference"]),
-        rti_warm_solve_median: number(&rti["warm_steps"]["solve_seconds"]["median"]),
+        loops,
+        rti,
         realtime_steps: REALTIME_STEPS,
         realtime_misses: paced["deadline_misses"].as_u64().unwrap_or(0),
     })
@@ -122,34 +172,43 @@ pub fn run(out: &Path, say: &dyn Fn(&str)) -> Result<MpcBench> {
 /// The section in `bench.md`.
 pub fn markdown(m: &MpcBench) -> String {
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
-    format!(
-        "Closed loop ({}, {} steps, {}): warm steps solve in {} at the median, {} at p95, {} at most \
-         ({:.2} outer iterations per warm step, at most {}); step 0 {} ({} iterations); {} deadline \
-         misses. J_cl {:.9} hierarchical, {:.9} centralised (relative gap {:.1e}), applied torques \
-         within {:.1e} N m. Real-time iteration (1 outer iteration per step): J_cl {:.9}, {:.2e} \
-         relative to the converged centralised loop, applied torques within {:.2e} N m, warm steps \
-         {} at the median. Paced by the wall clock (--realtime) over {} steps: {} deadline \
+    let mut s = String::new();
+    for l in &m.loops {
+        s.push_str(&format!(
+            "Closed loop ({}, {} steps, {}): warm steps solve in {} at the median, {} at p95, {} at most \
+             ({:.2} outer iterations per warm step, at most {}); step 0 {} ({} iterations); {} deadline \
+             misses. J_cl {:.9} hierarchical, {:.9} centralised (relative gap {:.1e}), applied torques \
+             within {:.1e} N m.\n\n",
+            l.scenario,
+            l.steps,
+            l.transport,
+            ms(l.warm_solve_median),
+            ms(l.warm_solve_p95),
+            ms(l.warm_solve_max),
+            l.warm_iterations_mean,
+            l.warm_iterations_max,
+            ms(l.first_solve_seconds),
+            l.first_iterations,
+            l.deadline_misses,
+            l.closed_loop_cost,
+            l.centralized_closed_loop_cost,
+            l.closed_loop_cost_gap,
+            l.max_applied_torque_difference,
+        ));
+    }
+    s.push_str(&format!(
+        "Real-time iteration ({}, {}, 1 outer iteration per step): J_cl {:.9}, {:.2e} relative to \
+         the converged centralised loop, applied torques within {:.2e} N m, warm steps {} at the \
+         median. Paced by the wall clock (--realtime, in-process) over {} steps: {} deadline \
          misses.\n\n",
-        m.scenario,
-        m.steps,
-        m.transport,
-        ms(m.warm_solve_median),
-        ms(m.warm_solve_p95),
-        ms(m.warm_solve_max),
-        m.warm_iterations_mean,
-        m.warm_iterations_max,
-        ms(m.first_solve_seconds),
-        m.first_iterations,
-        m.deadline_misses,
-        m.closed_loop_cost,
-        m.centralized_closed_loop_cost,
-        m.closed_loop_cost_gap,
-        m.max_applied_torque_difference,
-        m.rti_closed_loop_cost,
-        m.rti_closed_loop_cost_gap,
-        m.rti_max_applied_torque_difference,
-        ms(m.rti_warm_solve_median),
+        m.rti.scenario,
+        m.rti.transport,
+        m.rti.closed_loop_cost,
+        m.rti.closed_loop_cost_gap,
+        m.rti.max_applied_torque_difference,
+        ms(m.rti.warm_solve_median),
         m.realtime_steps,
         m.realtime_misses,
-    )
+    ));
+    s
 }

@@ -13,6 +13,7 @@
 
 pub(crate) mod figures;
 mod outputs;
+mod processes;
 mod report;
 
 use std::path::PathBuf;
@@ -39,13 +40,16 @@ use report::{LoopRun, MpcReport};
 /// Where the subsystems of the hierarchical loop run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum MpcTransport {
-    /// Every subsystem in this process.
+    /// One process per subsystem and one for the plant, over iceoryx2 (default).
+    Iceoryx2,
+    /// Every subsystem and the plant in this process.
     InProcess,
 }
 
 impl MpcTransport {
     fn name(self) -> &'static str {
         match self {
+            MpcTransport::Iceoryx2 => "iceoryx2",
             MpcTransport::InProcess => "in-process",
         }
     }
@@ -68,7 +72,7 @@ pub struct MpcArgs {
     #[command(flatten)]
     pub coordination: coordinator::cli::CoordinationArgs,
     /// Where the subsystems run.
-    #[arg(long, value_enum, default_value_t = MpcTransport::InProcess)]
+    #[arg(long, value_enum, default_value_t = MpcTransport::Iceoryx2)]
     pub transport: MpcTransport,
     /// Pace the plant by the wall clock, one T per step: a plan that misses its deadline
     /// is not applied (the plant applies the most recent plan's next interval and counts
@@ -79,6 +83,10 @@ pub struct MpcArgs {
     /// one shorter than any solve, so that every step misses.
     #[arg(long, hide = true, requires = "realtime")]
     pub pace_period: Option<f64>,
+    #[command(flatten)]
+    pub reliability: crate::processes::ReliabilityArgs,
+    #[command(flatten)]
+    pub guard: crate::guard::GuardArgs,
     /// Output folder for mpc.json, mpc.csv and the figures.
     #[arg(long, default_value = "out/mpc")]
     pub out: PathBuf,
@@ -110,6 +118,14 @@ impl MpcArgs {
         if let Some(p) = self.pace_period {
             subsystem_node::app::seconds("pace-period", p)?;
         }
+        if self.reliability.restart > 0 && self.transport == MpcTransport::InProcess {
+            anyhow::bail!("--restart: restarts are of node processes; drop --transport in-process");
+        }
+        if self.realtime && self.transport == MpcTransport::Iceoryx2 {
+            anyhow::bail!(
+                "--realtime: the plant process runs lockstep; pace the loop with --transport in-process"
+            );
+        }
         let coordination = self.coordination.options();
         coordination.validate()?;
         Ok(Plan {
@@ -123,26 +139,47 @@ impl MpcArgs {
 /// Runs `launch mpc`.
 pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
     let plan = args.plan()?;
-    coordinator::machine::guard(&plan.scenario, &plan.coordination, Placement::InProcess, 0)?;
+    let placement = match args.transport {
+        MpcTransport::Iceoryx2 => Placement::Processes,
+        MpcTransport::InProcess => Placement::InProcess,
+    };
+    coordinator::machine::guard(
+        &plan.scenario,
+        &plan.coordination,
+        placement,
+        args.guard.max_processes,
+    )?;
     prepare_output_dir(&args.out)?;
     let clock = Instant::now();
     let paced_period = args
         .realtime
         .then(|| args.pace_period.unwrap_or(plan.scenario.horizon.interval));
+    let mut processes = vec![ProcessInfo::this_process("launch")];
+    let mut error = None;
     let ran = match args.transport {
         MpcTransport::InProcess => hierarchical_in_process(&plan, paced_period)?,
+        MpcTransport::Iceoryx2 => match processes::run(&args, &plan, quiet)? {
+            Ok(p) => {
+                processes.extend(p.processes);
+                error = p.error;
+                Ran::Lockstep(p.result)
+            }
+            Err(interrupted) => return Ok(interrupted),
+        },
     };
     let hierarchical = match &ran {
         Ran::Lockstep(r) => LoopRun::lockstep(r),
         Ran::Paced(r) => LoopRun::paced(r),
     };
+    // The reference over the steps the loop ran (all of them, unless one failed).
+    let steps = hierarchical.rows.len().max(1);
     let centralized = run_closed_loop(
         &plan.scenario,
         &mut Centralized::default(),
         &ClosedLoopOptions {
+            steps,
             iterations_per_step: None,
             compare_centralized: false,
-            ..plan.loop_options
         },
     )
     .context("the centralised loop")?;
@@ -155,7 +192,8 @@ pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
         &hierarchical,
         &centralized,
     );
-    report.processes.push(ProcessInfo::this_process("launch"));
+    report.processes = processes;
+    report.error = error.clone();
     report.wall_seconds = clock.elapsed().as_secs_f64();
     let json = write_output(&args.out, "mpc.json", &report.to_json())?;
     let method = plan.coordination.method.name();
@@ -169,6 +207,12 @@ pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
         json,
         &args.out,
     )?;
+    if let Some(e) = error {
+        anyhow::bail!(
+            "{e}; mpc.json holds the {} steps before it",
+            report.steps.len()
+        );
+    }
     if !quiet {
         print_summary(&report, &files);
     }

@@ -285,6 +285,10 @@ pub struct MpcReport<'a> {
     pub realtime: Option<Realtime<'a>>,
     /// The processes of the run.
     pub processes: Vec<ProcessInfo>,
+    /// Why the hierarchical loop stopped before its last step (naming the step and the
+    /// process), if it did: the steps are those before it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
     /// Wall time of both loops (s).
     pub wall_seconds: f64,
 }
@@ -325,6 +329,7 @@ impl<'a> MpcReport<'a> {
                 .paced
                 .map(|(period, plans)| Realtime { period, plans }),
             processes: Vec::new(),
+            error: None,
             wall_seconds: 0.0,
         }
     }

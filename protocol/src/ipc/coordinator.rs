@@ -82,6 +82,8 @@ pub struct CoordinatorLink {
     /// The continuation stage and proximal weight every prediction carries (see
     /// [`CoordinatorLink::set_stage`]).
     stage: Cell<(u32, f64)>,
+    /// The closed-loop step every request carries (see [`CoordinatorLink::set_step`]).
+    step: Cell<u64>,
     // Dropped last: ports before the node that owns them.
     node: Node<Svc>,
 }
@@ -118,6 +120,7 @@ impl CoordinatorLink {
             options: *options,
             pids: RefCell::new(vec![None; ports.len()]),
             stage: Cell::new((0, 0.0)),
+            step: Cell::new(0),
             ports,
             node,
         })
@@ -346,6 +349,7 @@ impl CoordinatorLink {
             data,
             stage,
             proximal_weight,
+            step: self.step.get(),
         });
         Ok(p.predictions.send(msg.header()?, msg.payload())?)
     }
@@ -354,6 +358,11 @@ impl CoordinatorLink {
     /// carries (stage 0, weight 0 until then).
     pub fn set_stage(&self, stage: u32, proximal_weight: f64) {
         self.stage.set((stage, proximal_weight));
+    }
+
+    /// Sets the closed-loop step that every later request carries (0 until then).
+    pub fn set_step(&self, step: u64) {
+        self.step.set(step);
     }
 
     /// Tells every node to stop: a control-plane `Shutdown` and a hot-path `Shutdown`.

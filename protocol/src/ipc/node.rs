@@ -9,6 +9,7 @@ use iceoryx2::sample::Sample;
 use tracing::{debug, info};
 
 use super::opening::Opener;
+use super::plant::NodePlantPorts;
 use super::ports::{
     iox_name, make_node, pubsub_builder, rx_ports, sized_publisher, tx_ports, Rx, Tx,
 };
@@ -92,6 +93,9 @@ pub struct NodeLink {
     responses: Tx<f64, ResponseHeader>,
     control_in: Rx<u8, ()>,
     control_out: Tx<u8, ()>,
+    run: RunId,
+    /// The plant's services, in a closed loop (see [`NodeLink::open_plant`]).
+    plant: Option<NodePlantPorts>,
     // Dropped last.
     node: Node<Svc>,
 }
@@ -148,6 +152,8 @@ impl NodeLink {
             responses,
             control_in,
             control_out,
+            run: run.clone(),
+            plant: None,
             node,
         };
         let register = ControlToCoordinator::Register(Register::new(subsystem)).encode()?;
@@ -190,6 +196,47 @@ impl NodeLink {
         self.responses.capacity = capacity;
         debug!(subsystem = %self.subsystem, capacity, "response publisher resized");
         Ok(())
+    }
+
+    /// Opens the plant's services of this node's subsystem (a closed loop), waiting up to
+    /// the open timeout for the plant; an arm's plans hold `plan_len` numbers. Call it
+    /// after `Setup`, before `Ready`.
+    pub fn open_plant(&mut self, plan_len: usize) -> Result<(), ProtocolError> {
+        let ports = NodePlantPorts::open(
+            &self.node,
+            &self.run,
+            self.subsystem,
+            plan_len,
+            self.options.open_timeout,
+        )?;
+        self.plant = Some(ports);
+        info!(subsystem = %self.subsystem, "plant services open");
+        Ok(())
+    }
+
+    fn plant(&self) -> Result<&NodePlantPorts, ProtocolError> {
+        self.plant.as_ref().ok_or_else(|| {
+            LinkError::NoMeasurement {
+                subsystem: self.subsystem,
+                step: 0,
+            }
+            .into()
+        })
+    }
+
+    /// The plant's measurement of `step` for this subsystem (published before the
+    /// coordinator's `Step`, or again for a replacement node): waits for it up to the open
+    /// timeout, `Err(NoMeasurement)` then.
+    pub fn measurement(&self, step: u64) -> Result<Vec<f64>, ProtocolError> {
+        let nonce = self.nonce.ok_or(LinkError::NotSetUp)?;
+        let deadline = Instant::now() + self.options.open_timeout;
+        self.plant()?.measurement(nonce, step, deadline)
+    }
+
+    /// Hands the arm's plan of `step` to the plant.
+    pub fn send_plan(&self, step: u64, torques: &[f64]) -> Result<(), ProtocolError> {
+        let nonce = self.nonce.ok_or(LinkError::NotSetUp)?;
+        self.plant()?.send_plan(nonce, step, torques)
     }
 
     /// The node's subsystem.

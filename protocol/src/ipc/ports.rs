@@ -40,6 +40,7 @@ pub(super) trait Hdr: core::fmt::Debug + Copy + Default + ZeroCopySend + 'static
 impl Hdr for () {}
 impl Hdr for PredictionHeader {}
 impl Hdr for ResponseHeader {}
+impl Hdr for crate::plant::PlantHeader {}
 
 /// The sending half of a channel.
 #[derive(Debug)]

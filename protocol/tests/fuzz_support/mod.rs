@@ -56,7 +56,7 @@ impl Rng {
 }
 
 /// Bytes of a prediction header, field by field in its `#[repr(C)]` layout.
-pub const PREDICTION_HEADER_BYTES: usize = 48;
+pub const PREDICTION_HEADER_BYTES: usize = 56;
 /// Bytes of a response header.
 pub const RESPONSE_HEADER_BYTES: usize = 88;
 
@@ -86,7 +86,7 @@ pub fn split(bytes: &[u8], header: usize) -> (Vec<u8>, Vec<f64>) {
     (h, payload)
 }
 
-/// The prediction header these 48 bytes hold.
+/// The prediction header these 56 bytes hold.
 pub fn prediction_header(b: &[u8]) -> PredictionHeader {
     PredictionHeader {
         protocol_version: u32_at(b, 0),
@@ -98,6 +98,7 @@ pub fn prediction_header(b: &[u8]) -> PredictionHeader {
         samples: u32_at(b, 32),
         stage: u32_at(b, 36),
         proximal_weight: f64_at(b, 40),
+        step: u64_at(b, 48),
     }
 }
 
@@ -132,7 +133,7 @@ macro_rules! le_bytes {
 pub fn prediction_bytes(h: &PredictionHeader, payload: &[f64]) -> Vec<u8> {
     let mut b = Vec::with_capacity(PREDICTION_HEADER_BYTES + 8 * payload.len());
     le_bytes!(b, h: protocol_version, kind, nonce, round, subsystem, n_sequences, samples);
-    le_bytes!(b, h: stage, proximal_weight);
+    le_bytes!(b, h: stage, proximal_weight, step);
     payload.iter().for_each(|v| b.extend(v.to_le_bytes()));
     b
 }
@@ -220,6 +221,7 @@ pub fn seeds() -> Vec<Seed> {
             samples: shape.samples,
             stage: 1,
             proximal_weight: 0.25,
+            step: 2,
         };
         let data = if kind == MessageKind::Shutdown {
             &[][..]

@@ -160,8 +160,8 @@ impl CoordinatorEnd {
         })))
     }
 
-    /// Sends the request `kind` (`Predict`, `Tangent`, `Adjoint` or `Simulate`; any
-    /// other kind is sent as `Predict`) of `round` with the two sequences `first` and
+    /// Sends the request `kind` (`Predict`, `Tangent`, `Adjoint`, `Simulate`, `Step` or
+    /// `Commit`; any other kind is sent as `Predict`) of `round` with the two sequences `first` and
     /// `second` of two-vectors, at continuation `stage` with its proximal `weight`.
     pub fn request(
         &self,
@@ -182,12 +182,15 @@ impl CoordinatorEnd {
             shape: Shape::new(codec::REQUEST_SEQUENCES, samples),
             data: &data,
             stage,
+            step: 0,
             proximal_weight: weight,
         };
         let message = match kind {
             MessageKind::Tangent => ToNode::Tangent(prediction),
             MessageKind::Adjoint => ToNode::Adjoint(prediction),
             MessageKind::Simulate => ToNode::Simulate(prediction),
+            MessageKind::Step => ToNode::Step(prediction),
+            MessageKind::Commit => ToNode::Commit(prediction),
             _ => ToNode::Predict(prediction),
         };
         let header = message.header()?;

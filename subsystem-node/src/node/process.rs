@@ -74,6 +74,18 @@ impl Link for NodeLink {
     fn send_response(&self, answer: Answer<'_>) -> Result<(), ProtocolError> {
         NodeLink::send_response(self, answer)
     }
+
+    fn open_plant(&mut self, plan_len: usize) -> Result<(), ProtocolError> {
+        NodeLink::open_plant(self, plan_len)
+    }
+
+    fn measurement(&self, step: u64) -> Result<Vec<f64>, ProtocolError> {
+        NodeLink::measurement(self, step)
+    }
+
+    fn send_plan(&self, step: u64, torques: &[f64]) -> Result<(), ProtocolError> {
+        NodeLink::send_plan(self, step, torques)
+    }
 }
 
 /// The whole node process after its arguments are parsed: logging, [`run`], the error

@@ -20,6 +20,7 @@ use tracing::{debug, info, warn};
 use super::codec;
 use crate::local::{LocalProblem, Stage};
 use crate::model::Problem;
+use crate::receding::Measurement;
 use crate::scenario::parse_scenario;
 use crate::settings::NodeSettings;
 use crate::solver::Stopwatch;
@@ -47,6 +48,25 @@ pub trait Link {
     fn send_ready(&self, setup: Duration) -> std::result::Result<(), ProtocolError>;
     /// Sends the answer of `round`.
     fn send_response(&self, answer: Answer<'_>) -> std::result::Result<(), ProtocolError>;
+    /// Opens the plant's services (a closed loop; called once, after `Setup`). A link
+    /// without a plant refuses.
+    fn open_plant(&mut self, _plan_len: usize) -> std::result::Result<(), ProtocolError> {
+        Err(no_plant(self.subsystem()))
+    }
+    /// The plant's measurement of `step` for this subsystem.
+    fn measurement(&self, step: u64) -> std::result::Result<Vec<f64>, ProtocolError> {
+        let _ = step;
+        Err(no_plant(self.subsystem()))
+    }
+    /// Hands the arm's plan of `step` to the plant.
+    fn send_plan(&self, step: u64, torques: &[f64]) -> std::result::Result<(), ProtocolError> {
+        let _ = (step, torques);
+        Err(no_plant(self.subsystem()))
+    }
+}
+
+fn no_plant(subsystem: SubsystemId) -> ProtocolError {
+    protocol::LinkError::Closed(format!("the link of {subsystem} has no plant")).into()
 }
 
 /// How a node's service ended without an error.
@@ -74,6 +94,10 @@ enum Ask {
     Adjoint,
     /// Report with the torques held (a start exchange).
     Simulate,
+    /// A closed-loop step begins.
+    Step,
+    /// Hand the step's plan to the plant.
+    Commit,
 }
 
 /// The node's local problem once `Setup` arrived, with its message shapes and its reusable
@@ -87,6 +111,8 @@ pub struct Worker {
     payload: Vec<f64>,
     /// Benchmarking: answer with zeros without solving.
     trivial: bool,
+    /// A closed loop (the plant's services are open).
+    closed_loop: bool,
 }
 
 impl Worker {
@@ -131,12 +157,45 @@ impl Worker {
             samples,
             payload: vec![0.0; len],
             trivial: settings.trivial,
+            closed_loop: settings.closed_loop,
         })
     }
 
     /// The response payload's length.
     pub fn response_len(&self) -> usize {
         self.payload.len()
+    }
+
+    /// The numbers of a plan: `2N` for an arm, none for the object.
+    fn plan_len(&self) -> usize {
+        self.local.torques().len()
+    }
+
+    /// Starts closed-loop step `step` from the plant's `measurement` (see
+    /// [`protocol::plant::measurement_len`]) with the warm start at the head of `data`;
+    /// the response is zeros.
+    fn begin_step(&mut self, step: u64, measurement: &[f64], data: &[f64]) -> Result<SolveSummary> {
+        let clock = Stopwatch::start();
+        let four = |k: usize| -> Option<[f64; 4]> { measurement.get(k..k + 4)?.try_into().ok() };
+        let m = match self.local.subsystem {
+            crate::local::Subsystem::Arm(_) => Measurement {
+                arm: four(0),
+                object: four(4),
+            },
+            crate::local::Subsystem::Object => Measurement {
+                arm: None,
+                object: four(0),
+            },
+        };
+        let step = usize::try_from(step).map_err(|_| Error::Step(format!("step {step}")))?;
+        self.local.begin_step(step, &m)?;
+        let n = self.plan_len();
+        if n > 0 {
+            self.local.set_torques(&data[..n])?;
+        }
+        self.payload.fill(0.0);
+        let (wall, cpu) = clock.read();
+        Ok(codec::computed_summary(wall, cpu))
     }
 
     /// Computes what `ask` asks for `data` and fills the response payload.
@@ -160,6 +219,11 @@ impl Worker {
                 };
                 let summary = codec::solve_summary(&r);
                 (r.positions, r.price, r.torques, summary)
+            }
+            Ask::Step | Ask::Commit => {
+                return Err(Error::Step(
+                    "a closed-loop request served as a round".into(),
+                ))
             }
             Ask::Tangent | Ask::Adjoint => {
                 let clock = Stopwatch::start();
@@ -245,6 +309,8 @@ impl<L: Link> Server<L> {
                     Ok(ToNode::Tangent(p)) => (p, Ask::Tangent),
                     Ok(ToNode::Adjoint(p)) => (p, Ask::Adjoint),
                     Ok(ToNode::Simulate(p)) => (p, Ask::Simulate),
+                    Ok(ToNode::Step(p)) => (p, Ask::Step),
+                    Ok(ToNode::Commit(p)) => (p, Ask::Commit),
                     Ok(ToNode::Shutdown { round, .. }) => {
                         return Ok(End::Shutdown(format!(
                             "shutdown on the prediction channel at round {round}"
@@ -265,11 +331,53 @@ impl<L: Link> Server<L> {
                 index: prediction.stage,
                 weight: prediction.proximal_weight,
             };
-            let answer = worker.compute(ask, prediction.data, stage);
+            let answer = match ask {
+                Ask::Step | Ask::Commit => {
+                    self.closed_loop(&mut worker, ask, prediction.step, prediction.data)
+                }
+                _ => worker.compute(ask, prediction.data, stage),
+            };
             drop(message);
             self.answer(&mut worker, round, ask, answer)?;
             next_round = round + 1;
         }
+    }
+
+    /// A `Step` (the plant's measurement, the warm start) or a `Commit` (an arm hands its
+    /// plan to the plant).
+    fn closed_loop(
+        &mut self,
+        worker: &mut Worker,
+        ask: Ask,
+        step: u64,
+        data: &[f64],
+    ) -> Result<SolveSummary> {
+        if !worker.closed_loop {
+            return Err(Error::Step(format!(
+                "a closed-loop request for step {step} in an open-loop run"
+            )));
+        }
+        let n = worker.plan_len();
+        if data.len() < n {
+            return Err(Error::Step(format!(
+                "a request for step {step} without a plan"
+            )));
+        }
+        if ask == Ask::Step {
+            let measurement = self.link.measurement(step).map_err(link_error(format!(
+                "reading the measurement of step {step}"
+            )))?;
+            return worker.begin_step(step, &measurement, data);
+        }
+        if n > 0 {
+            self.link
+                .send_plan(step, &data[..n])
+                .map_err(link_error(format!(
+                    "handing the plan of step {step} to the plant"
+                )))?;
+        }
+        worker.payload.fill(0.0);
+        Ok(codec::computed_summary(0.0, 0.0))
     }
 
     /// Waits for `Setup` and builds the worker; `Err(end)` if the service ended first.
@@ -283,6 +391,11 @@ impl<L: Link> Server<L> {
                     self.link
                         .set_response_capacity(worker.response_len())
                         .map_err(link_error("sizing the response publisher"))?;
+                    if worker.closed_loop {
+                        self.link
+                            .open_plant(worker.plan_len().max(1))
+                            .map_err(link_error("opening the plant's services"))?;
+                    }
                     self.link
                         .send_ready(received.elapsed())
                         .map_err(link_error("reporting the setup done"))?;

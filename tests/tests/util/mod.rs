@@ -14,6 +14,7 @@
 
 #![allow(dead_code)]
 
+pub mod mpc;
 pub mod runs;
 
 use std::io::{BufRead, BufReader, Read};
