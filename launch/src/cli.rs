@@ -27,7 +27,9 @@ Examples:
   launch scenario ring-4 > my.toml        a built-in scenario as TOML
   launch clean --dry-run                  what dead runs left in shared memory
   launch coordinator --run r1 dual-arm    one process of a run, by hand (debugging)
-  launch node --run r1 --subsystem arm-1  one node of run r1, by hand (debugging)";
+  launch node --run r1 --subsystem arm-1  one node of run r1, by hand (debugging)
+  launch plant --run r1 --steps 20 --record out/plant.json
+                                          the closed loop's plant, by hand (debugging)";
 
 /// armada: hierarchical optimal control of multiple-arm robots (Sadati and Babazadeh,
 /// IFAC 2005), with prices, verified against the centralised optimum.

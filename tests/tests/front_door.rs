@@ -87,6 +87,7 @@ fn help_shows_an_example_for_every_subcommand() {
         "scenario",
         "coordinator",
         "node",
+        "plant",
     ] {
         assert!(
             commands.iter().any(|c| c == expected),
