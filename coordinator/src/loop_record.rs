@@ -5,10 +5,11 @@
 
 use serde::{Deserialize, Serialize};
 use subsystem_node::plant::Plant;
-use subsystem_node::receding::SystemState;
+use subsystem_node::receding::{PlanArrival, SystemState};
 use subsystem_node::trajectory::Trajectory;
 
 use crate::closed_loop::{ClosedLoopResult, StepReport};
+use crate::paced::{PacedResult, PacedStep, PlanRecord};
 use crate::report::ProcessInfo;
 
 /// What the plant process records.
@@ -30,6 +31,21 @@ pub struct PlantRecord {
     pub applied_torques: Vec<Vec<[f64; 2]>>,
     /// Why the plant stopped, if not at the coordinator's word after the last step.
     pub error: Option<String>,
+    /// Paced by the wall clock: every step's choice and every plan's arrival.
+    #[serde(default)]
+    pub paced: Option<PacedPlantRecord>,
+}
+
+/// What a plant paced by the wall clock records beside its trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PacedPlantRecord {
+    /// The pacing period (s).
+    pub period: f64,
+    /// Every step: the plan applied (or the guess), whether the step's own plan missed
+    /// its deadline, the torques applied.
+    pub steps: Vec<PacedStep>,
+    /// Every whole plan (all arms') that arrived while the loop ran.
+    pub arrivals: Vec<PlanArrival>,
 }
 
 impl PlantRecord {
@@ -60,6 +76,7 @@ impl PlantRecord {
             push_forces: plant.push_forces().to_vec(),
             applied_torques: applied,
             error,
+            paced: None,
         }
     }
 }
@@ -75,6 +92,11 @@ pub struct LoopRecord {
     pub error: Option<String>,
     /// The coordinator and the nodes.
     pub processes: Vec<ProcessInfo>,
+    /// Paced by the wall clock: every plan the coordinator committed, with its arrival
+    /// on the coordinator's clock (s from its first measurement; the plant's clock
+    /// replaces it in [`LoopRecord::paced_with_plant`]).
+    #[serde(default)]
+    pub plans: Vec<PlanRecord>,
 }
 
 impl LoopRecord {
@@ -95,6 +117,38 @@ impl LoopRecord {
             trajectory: plant.trajectory.clone(),
             push_forces: plant.push_forces.clone(),
         }
+    }
+}
+
+impl LoopRecord {
+    /// A paced loop's result: the plant's steps, trajectory and cost, the coordinator's
+    /// plans that arrived while the loop ran, at the plant's arrival times. `None`
+    /// unless the plant was paced.
+    pub fn paced_with_plant(&self, plant: &PlantRecord) -> Option<PacedResult> {
+        let paced = plant.paced.as_ref()?;
+        let plans = self
+            .plans
+            .iter()
+            .filter_map(|p| {
+                let arrival = paced.arrivals.iter().find(|a| a.step == p.step)?;
+                Some(PlanRecord {
+                    arrival_seconds: arrival.arrival,
+                    ..p.clone()
+                })
+            })
+            .collect();
+        Some(PacedResult {
+            controller: self.controller.clone(),
+            period: paced.period,
+            misses: paced.steps.iter().filter(|s| s.missed).count(),
+            steps: paced.steps.clone(),
+            plans,
+            closed_loop_cost: plant.closed_loop_cost,
+            torque_cost: plant.torque_cost,
+            object_cost: plant.object_cost,
+            trajectory: plant.trajectory.clone(),
+            push_forces: plant.push_forces.clone(),
+        })
     }
 }
 

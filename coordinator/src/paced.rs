@@ -52,6 +52,28 @@ pub struct PlanRecord {
     pub torques: Vec<f64>,
 }
 
+impl PlanRecord {
+    /// The record of `plan`, made from step `step`'s measurement in `solve_seconds`,
+    /// arrived at `arrival_seconds`.
+    pub fn of(
+        step: usize,
+        arrival_seconds: f64,
+        solve_seconds: f64,
+        plan: crate::closed_loop::StepPlan,
+    ) -> Self {
+        Self {
+            step,
+            arrival_seconds,
+            solve_seconds,
+            iterations: plan.iterations,
+            rounds: plan.rounds,
+            status: plan.status,
+            step_cost: plan.cost,
+            torques: plan.torques,
+        }
+    }
+}
+
 /// One step of a paced loop.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PacedStep {
@@ -93,9 +115,11 @@ pub struct PacedResult {
 }
 
 /// A measurement handed to the controller.
-struct Measured {
-    step: usize,
-    state: SystemState,
+pub(crate) struct Measured {
+    /// The step.
+    pub(crate) step: usize,
+    /// The measured state.
+    pub(crate) state: SystemState,
 }
 
 /// What the controller thread sends back: a plan, or the error that ended it.
@@ -140,14 +164,20 @@ pub fn run_paced_loop(
         });
         // When it returns, `to_controller` is gone: the controller ends after its
         // current solve, and the scope waits for it.
-        PlantSide {
+        PacedPlant {
             scenario,
             period,
             pace,
             start,
-            deliveries,
         }
-        .run(&mut plant, options.steps, to_controller)
+        .run(
+            &mut plant,
+            options.steps,
+            &mut Channels {
+                to_controller,
+                deliveries,
+            },
+        )
     })?;
     let cost = plant.cost();
     Ok(PacedResult {
@@ -189,16 +219,7 @@ fn plan_newest(
         )
         .map(|(plan, solve_seconds)| {
             last = Some((m.step, plan.torques.clone()));
-            PlanRecord {
-                step: m.step,
-                arrival_seconds: start.elapsed().as_secs_f64(),
-                solve_seconds,
-                iterations: plan.iterations,
-                rounds: plan.rounds,
-                status: plan.status,
-                step_cost: plan.cost,
-                torques: plan.torques,
-            }
+            PlanRecord::of(m.step, start.elapsed().as_secs_f64(), solve_seconds, plan)
         })
         .map_err(|source| Error::Step {
             step: m.step,
@@ -213,9 +234,9 @@ fn plan_newest(
 
 /// One plan of step `m.step`, warm-started from `last` (made at an earlier step) shifted
 /// to it, or from the guess; with its solve's wall time.
-fn plan_one(
+pub(crate) fn plan_one(
     scenario: &Scenario,
-    controller: &mut (dyn Controller + Send),
+    controller: &mut dyn Controller,
     max_iterations: Option<usize>,
     m: &Measured,
     last: Option<&(usize, Vec<f64>)>,
@@ -245,22 +266,64 @@ fn plan_one(
     Ok((plan, seconds))
 }
 
-/// The plant's side of a paced loop.
-struct PlantSide<'a> {
-    scenario: &'a Scenario,
-    period: f64,
-    pace: Duration,
-    start: Instant,
+/// How a paced plant reaches its controller: the controller's thread in this process
+/// ([`Channels`]), or the nodes and the coordinator of a loop over processes.
+pub(crate) trait PacedLink {
+    /// Hands the measurement of step `k` to the controller.
+    fn measured(&mut self, k: usize, state: &SystemState) -> Result<()>;
+
+    /// The next whole plan that arrives before `deadline` (`arrival_seconds` set from the
+    /// loop's start), or `None` once the deadline passed.
+    fn next_plan(&mut self, deadline: Instant) -> Result<Option<PlanRecord>>;
+}
+
+/// The channels to the controller's thread.
+struct Channels {
+    to_controller: Sender<Measured>,
     deliveries: Receiver<Delivery>,
 }
 
-impl PlantSide<'_> {
+impl PacedLink for Channels {
+    fn measured(&mut self, k: usize, state: &SystemState) -> Result<()> {
+        // A controller that ended has sent its error, which the next wait reads.
+        let _ = self.to_controller.send(Measured {
+            step: k,
+            state: state.clone(),
+        });
+        Ok(())
+    }
+
+    fn next_plan(&mut self, deadline: Instant) -> Result<Option<PlanRecord>> {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match self.deliveries.recv_timeout(left) {
+            Ok(plan) => plan.map(Some),
+            Err(RecvTimeoutError::Timeout) => Ok(None),
+            Err(RecvTimeoutError::Disconnected) => Err(Error::Invariant(
+                "the controller ended before the loop".into(),
+            )),
+        }
+    }
+}
+
+/// The plant's side of a paced loop.
+pub(crate) struct PacedPlant<'a> {
+    /// The scenario.
+    pub(crate) scenario: &'a Scenario,
+    /// The pacing period (s).
+    pub(crate) period: f64,
+    /// The same, as a duration.
+    pub(crate) pace: Duration,
+    /// The loop's start.
+    pub(crate) start: Instant,
+}
+
+impl PacedPlant<'_> {
     /// Runs `steps` paced steps; returns them and the plans that arrived.
-    fn run(
+    pub(crate) fn run(
         &self,
         plant: &mut Plant,
         steps: usize,
-        to_controller: Sender<Measured>,
+        link: &mut dyn PacedLink,
     ) -> Result<(Vec<PacedStep>, Vec<PlanRecord>)> {
         let intervals = self.scenario.horizon.intervals;
         let guess = initial_guess(plant.problem());
@@ -270,23 +333,20 @@ impl PlantSide<'_> {
         for k in 0..steps {
             let begins = self.start + self.pace * k as u32;
             std::thread::sleep(begins.saturating_duration_since(Instant::now()));
+            let at = |source: Error| Error::Step {
+                step: k,
+                source: Box::new(source),
+            };
             let state = plant.measure();
-            // A controller that ended has sent its error, which the wait below reads.
-            let _ = to_controller.send(Measured { step: k, state });
+            link.measured(k, &state).map_err(at)?;
             let deadline = self.start + self.pace * (k as u32 + 1);
             while !plans.iter().any(|p| p.step == k) {
-                let left = deadline.saturating_duration_since(Instant::now());
-                match self.deliveries.recv_timeout(left) {
-                    Ok(plan) => plans.push(plan?),
-                    Err(RecvTimeoutError::Timeout) => break,
-                    Err(RecvTimeoutError::Disconnected) => {
-                        return Err(Error::Step {
-                            step: k,
-                            source: Box::new(Error::Invariant(
-                                "the controller ended before the loop".into(),
-                            )),
-                        })
-                    }
+                match link.next_plan(deadline) {
+                    Ok(Some(plan)) => plans.push(plan),
+                    Ok(None) => break,
+                    // A controller's own error names its step already.
+                    Err(e @ Error::Step { .. }) => return Err(e),
+                    Err(e) => return Err(at(e)),
                 }
             }
             let arrivals: Vec<PlanArrival> = plans

@@ -15,6 +15,7 @@ use tracing::warn;
 use crate::closed_loop::PlantSide;
 use crate::ipc_transport::Republish;
 use crate::loop_record::unpack_state;
+use crate::paced::Measured;
 use crate::{Error, Party, Result};
 
 fn plant_error(what: &str) -> impl FnOnce(ProtocolError) -> Error + '_ {
@@ -88,6 +89,49 @@ impl Drop for PlantProcess {
     }
 }
 
+impl PlantProcess {
+    /// A report's measurement: its step and state (a `Failed` report is the error).
+    fn measurement(&self, report: FromPlant) -> Result<Measured> {
+        let bad = |reason: String| Error::Transport {
+            party: Party::Plant,
+            reason,
+        };
+        match report {
+            FromPlant::Measured { step, state } => {
+                let state = unpack_state(&state, self.arms).ok_or_else(|| {
+                    bad(format!(
+                        "a measurement of {} numbers for {} arms",
+                        state.len(),
+                        self.arms
+                    ))
+                })?;
+                Ok(Measured {
+                    step: step as usize,
+                    state,
+                })
+            }
+            FromPlant::Failed { step, reason } => {
+                Err(bad(format!("failed at step {step}: {reason}")))
+            }
+        }
+    }
+
+    /// Paced by the wall clock: the newest measurement the plant reported (waiting for
+    /// one if none is queued; older ones are superseded, never planned).
+    pub(crate) fn newest(&self) -> Result<Measured> {
+        let what = "a measurement";
+        let report = self
+            .client
+            .wait_report(Instant::now() + self.timeout, what)
+            .map_err(plant_error(what))?;
+        let mut newest = self.measurement(report)?;
+        while let Some(report) = self.client.try_report().map_err(plant_error(what))? {
+            newest = self.measurement(report)?;
+        }
+        Ok(newest)
+    }
+}
+
 impl PlantSide for PlantProcess {
     fn measure(&mut self, step: usize) -> Result<SystemState> {
         let what = format!("the measurement of step {step}");
@@ -95,27 +139,17 @@ impl PlantSide for PlantProcess {
             .client
             .wait_report(Instant::now() + self.timeout, &what)
             .map_err(plant_error(&what))?;
-        let bad = |reason: String| Error::Transport {
-            party: Party::Plant,
-            reason,
-        };
-        match report {
-            FromPlant::Measured { step: s, state } if s == step as u64 => {
-                unpack_state(&state, self.arms).ok_or_else(|| {
-                    bad(format!(
-                        "a measurement of {} numbers for {} arms",
-                        state.len(),
-                        self.arms
-                    ))
-                })
-            }
-            FromPlant::Measured { step: s, .. } => Err(bad(format!(
-                "the measurement of step {s} while waiting for step {step}"
-            ))),
-            FromPlant::Failed { step: s, reason } => {
-                Err(bad(format!("failed at step {s}: {reason}")))
-            }
+        let m = self.measurement(report)?;
+        if m.step != step {
+            return Err(Error::Transport {
+                party: Party::Plant,
+                reason: format!(
+                    "the measurement of step {} while waiting for step {step}",
+                    m.step
+                ),
+            });
         }
+        Ok(m.state)
     }
 
     fn apply(&mut self, step: usize, _applied: &[[f64; 2]]) -> Result<()> {

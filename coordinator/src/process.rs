@@ -73,6 +73,10 @@ pub struct CoordinatorArgs {
     /// process, and write `DIR/loop.json` instead of `result.json`.
     #[arg(long, env = "ARMADA_CLOSED_LOOP_JSON")]
     pub closed_loop_json: Option<String>,
+    /// With --closed-loop-json: the plant is paced by the wall clock with this period
+    /// (s); plan the newest measurement each time, as soon as the last plan is committed.
+    #[arg(long, requires = "closed_loop_json")]
+    pub pace_period: Option<f64>,
     /// Output folder for result.json.
     #[arg(long, default_value = "out")]
     pub out: PathBuf,

@@ -9,7 +9,7 @@
 //! every step as asked, 3 a step did not converge, 1 error.
 
 use std::process::ExitCode;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use subsystem_node::model::Problem;
@@ -21,6 +21,7 @@ use tracing::{info, warn};
 use crate::closed_loop::{run_steps, ClosedLoopOptions, Controller, Hierarchical};
 use crate::coordination::CoordinationOptions;
 use crate::loop_record::LoopRecord;
+use crate::paced::{plan_one, PlanRecord};
 use crate::plant_client::PlantProcess;
 use crate::process::{
     connect, node_peaks, process_infos, remove_leftovers, Connected, CoordinatorArgs,
@@ -67,7 +68,17 @@ pub fn run(
         }
     };
     info!(run = %run, method = options.method.name(), steps = loop_options.steps, "every node and the plant are up; closing the loop");
-    let ran = run_steps(scenario, &mut controller, loop_options, &mut plant)?;
+    let (steps, plans, error) = match args.pace_period {
+        None => {
+            let ran = run_steps(scenario, &mut controller, loop_options, &mut plant)?;
+            (ran.steps, Vec::new(), ran.error)
+        }
+        Some(_) => {
+            let (plans, error) = plan_paced(scenario, &mut controller, loop_options, &plant);
+            (Vec::new(), plans, error)
+        }
+    };
+    let ran = crate::closed_loop::LoopSteps { steps, error };
     let peaks = node_peaks(&registered);
     let own_peak = peak_rss_kb(None);
     let reason = match &ran.error {
@@ -81,6 +92,7 @@ pub fn run(
         steps: ran.steps,
         error: ran.error.as_ref().map(ToString::to_string),
         processes: process_infos(&registered, &ready, &peaks, own_peak),
+        plans,
     };
     drop(controller);
     drop(plant);
@@ -94,13 +106,81 @@ pub fn run(
         anyhow::bail!("the closed loop over iceoryx2: {e}");
     }
     info!(steps = record.steps.len(), path = %path.display(), "wrote the loop's record");
-    let converged = record
-        .steps
-        .iter()
-        .all(|s| s.status == SolveStatus::Converged || loop_options.iterations_per_step.is_some());
+    let statuses = record.steps.iter().map(|s| s.status);
+    let converged = statuses
+        .chain(record.plans.iter().map(|p| p.status))
+        .all(|s| s == SolveStatus::Converged || loop_options.iterations_per_step.is_some());
     Ok(if converged {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(EXIT_NOT_CONVERGED)
     })
+}
+
+/// The controller's side of a loop paced by the plant: plans the newest measurement,
+/// warm-started from its own last plan shifted to it, commits it (the arms hand it to
+/// the plant, which applies it if it is in time), until it planned the last step. The
+/// plans, and the error that stopped it, if one did.
+fn plan_paced(
+    scenario: &Scenario,
+    controller: &mut dyn Controller,
+    loop_options: &ClosedLoopOptions,
+    plant: &PlantProcess,
+) -> (Vec<PlanRecord>, Option<crate::Error>) {
+    let intervals = scenario.horizon.intervals;
+    let mut last: Option<(usize, Vec<f64>)> = None;
+    let mut plans = Vec::new();
+    let mut clock: Option<Instant> = None;
+    loop {
+        let m = match plant.newest() {
+            Ok(m) => m,
+            Err(e) => {
+                let step = last.as_ref().map_or(0, |(k, _)| k + 1);
+                return (plans, Some(at_step(step, e)));
+            }
+        };
+        let t0 = *clock.get_or_insert_with(Instant::now);
+        let planned = plan_one(
+            scenario,
+            controller,
+            loop_options.iterations_per_step,
+            &m,
+            last.as_ref(),
+            intervals,
+        )
+        .and_then(|(plan, seconds)| {
+            controller.commit(m.step, &plan.torques)?;
+            Ok((plan, seconds))
+        });
+        let (plan, solve_seconds) = match planned {
+            Ok(p) => p,
+            Err(e) => return (plans, Some(at_step(m.step, e))),
+        };
+        tracing::info!(
+            step = m.step,
+            iterations = plan.iterations,
+            seconds = solve_seconds,
+            "paced plan committed"
+        );
+        last = Some((m.step, plan.torques.clone()));
+        plans.push(PlanRecord::of(
+            m.step,
+            t0.elapsed().as_secs_f64(),
+            solve_seconds,
+            plan,
+        ));
+        if m.step + 1 >= loop_options.steps {
+            return (plans, None);
+        }
+    }
+}
+
+fn at_step(step: usize, source: crate::Error) -> crate::Error {
+    match source {
+        e @ crate::Error::Step { .. } => e,
+        e => crate::Error::Step {
+            step,
+            source: Box::new(e),
+        },
+    }
 }

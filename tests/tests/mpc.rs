@@ -7,7 +7,9 @@
 mod util;
 
 use std::process::Command;
-use util::mpc::{applied, check_loops_agree, f, largest_difference, mpc, report};
+use util::mpc::{
+    applied, check_loops_agree, check_paced_misses, f, largest_difference, mpc, report,
+};
 
 use util::{bin, Fixture};
 
@@ -129,8 +131,8 @@ fn bad_settings_are_refused_before_any_work() {
             "--pace-period must be a positive number of seconds, got 0",
         ),
         (
-            &["--realtime"],
-            "--realtime: the plant process runs lockstep",
+            &["--realtime", "--restart", "1"],
+            "--restart: a plant paced by the wall clock does not wait for a replacement node",
         ),
     ];
     let mut outputs = Vec::new();
@@ -159,69 +161,8 @@ fn bad_settings_are_refused_before_any_work() {
     }
 }
 
-/// The miss path of `--realtime`: paced by 5 ms, shorter than any solve of the loop, every
-/// step misses; the plant applies the guess until a plan arrives, then that plan's
-/// interval `k - k_plan` (its last once used up), and counts every miss.
+/// The miss path of `--realtime` in one process (see [`check_paced_misses`]).
 #[test]
 fn a_paced_loop_whose_deadline_is_below_every_solve_applies_the_fallback() {
-    let mut fx = Fixture::new();
-    let out = fx.temp_dir("mpc-paced");
-    let args = [
-        "--transport",
-        "in-process",
-        "--realtime",
-        "--pace-period",
-        "0.005",
-        "--steps",
-        "40",
-    ];
-    let (code, output) = mpc(&mut fx, &args, &out, 300);
-    assert_eq!(code, Some(0), "{output}");
-    assert!(
-        output.contains("deadline misses 40 of 40 (paced by 0.005 s"),
-        "{output}"
-    );
-    let r = report(&out);
-    assert_eq!(r["deadline_misses"], 40);
-    assert_eq!(f(&r["realtime"]["period"]), 0.005);
-    let plans = r["realtime"]["plans"].as_array().expect("plans");
-    let intervals = 10;
-    let applied = applied(&r["steps"]);
-    let guess = applied[0].clone();
-    for (k, s) in r["steps"].as_array().expect("steps").iter().enumerate() {
-        assert_eq!(s["deadline_met"], false, "step {k}");
-        let plan = &s["applied_plan"];
-        if plan == "guess" {
-            assert_eq!(applied[k], guess, "step {k}");
-            continue;
-        }
-        let (made, interval) = (
-            plan["plan"]["step"].as_u64().expect("step") as usize,
-            plan["plan"]["interval"].as_u64().expect("interval") as usize,
-        );
-        assert!(made < k, "step {k} applied the plan of step {made}");
-        assert_eq!(interval, (k - made).min(intervals - 1), "step {k}");
-        let torques = &plans
-            .iter()
-            .find(|p| p["step"] == made)
-            .expect("the applied plan is among the plans")["torques"];
-        for (a, tau) in applied[k].iter().enumerate() {
-            let first = 2 * intervals * a + 2 * interval;
-            assert_eq!(
-                *tau,
-                [f(&torques[first]), f(&torques[first + 1])],
-                "step {k}"
-            );
-        }
-    }
-    // The guess is the same at every step (constant over the intervals, docs/model.md
-    // "Scenarios"), and a step the controller never planned has no solve.
-    let unplanned = r["steps"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|s| !plans.iter().any(|p| p["step"] == s["k"]))
-        .collect::<Vec<_>>();
-    assert!(!unplanned.is_empty());
-    assert!(unplanned.iter().all(|s| s["iterations"].is_null()));
+    check_paced_misses("in-process");
 }

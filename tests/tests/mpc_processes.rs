@@ -225,3 +225,11 @@ fn restarts_are_of_node_processes() {
     );
     assert!(!out.exists());
 }
+
+/// The miss path of `--realtime` with the plant its own process: paced by 5 ms, below
+/// every solve, every step misses and the plant applies the fallback of docs/model.md
+/// "Receding horizon".
+#[test]
+fn as_processes_a_paced_loop_below_every_solve_applies_the_fallback() {
+    util::mpc::check_paced_misses("iceoryx2");
+}

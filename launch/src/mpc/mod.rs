@@ -121,9 +121,9 @@ impl MpcArgs {
         if self.reliability.restart > 0 && self.transport == MpcTransport::InProcess {
             anyhow::bail!("--restart: restarts are of node processes; drop --transport in-process");
         }
-        if self.realtime && self.transport == MpcTransport::Iceoryx2 {
+        if self.reliability.restart > 0 && self.realtime {
             anyhow::bail!(
-                "--realtime: the plant process runs lockstep; pace the loop with --transport in-process"
+                "--restart: a plant paced by the wall clock does not wait for a replacement node; drop --realtime"
             );
         }
         let coordination = self.coordination.options();
@@ -158,11 +158,11 @@ pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
     let mut error = None;
     let ran = match args.transport {
         MpcTransport::InProcess => hierarchical_in_process(&plan, paced_period)?,
-        MpcTransport::Iceoryx2 => match processes::run(&args, &plan, quiet)? {
+        MpcTransport::Iceoryx2 => match processes::run(&args, &plan, paced_period, quiet)? {
             Ok(p) => {
                 processes.extend(p.processes);
                 error = p.error;
-                Ran::Lockstep(p.result)
+                p.ran
             }
             Err(interrupted) => return Ok(interrupted),
         },
@@ -225,7 +225,7 @@ pub fn run(args: MpcArgs, quiet: bool) -> Result<ExitCode> {
 
 /// How the hierarchical loop ran.
 #[derive(Debug)]
-enum Ran {
+pub(crate) enum Ran {
     Lockstep(ClosedLoopResult),
     Paced(PacedResult),
 }

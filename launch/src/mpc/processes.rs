@@ -9,20 +9,19 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
-use coordinator::closed_loop::ClosedLoopResult;
 use coordinator::loop_record::{LoopRecord, PlantRecord};
 use coordinator::report::ProcessInfo;
 use protocol::RunId;
 use subsystem_node::model::Problem;
 
-use super::{MpcArgs, Plan};
+use super::{MpcArgs, Plan, Ran};
 use crate::processes::{child_log, run_processes, Program};
 
 /// The hierarchical loop over processes.
 #[derive(Debug)]
 pub(super) struct ProcessLoop {
     /// Its steps, trajectory and cost (up to the step that failed, if one did).
-    pub result: ClosedLoopResult,
+    pub ran: Ran,
     /// The coordinator, the nodes and the plant.
     pub processes: Vec<ProcessInfo>,
     /// Why it stopped early, naming the step and the process.
@@ -39,6 +38,7 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
 pub(super) fn run(
     args: &MpcArgs,
     plan: &Plan,
+    paced: Option<f64>,
     quiet: bool,
 ) -> Result<std::result::Result<ProcessLoop, ExitCode>> {
     let problem = Problem::new(&plan.scenario);
@@ -75,6 +75,10 @@ pub(super) fn run(
         .env("ARMADA_RESTARTS", args.reliability.restart.to_string())
         .env("RUST_LOG", crate::progress::coordinator_log(&rust_log));
     let mut p = Program::role("plant")?.command();
+    if let Some(period) = paced {
+        c.arg("--pace-period").arg(period.to_string());
+        p.arg("--pace-period").arg(period.to_string());
+    }
     p.arg(&args.scenario)
         .arg("--steps")
         .arg(plan.loop_options.steps.to_string())
@@ -139,8 +143,15 @@ pub(super) fn run(
             setup_seconds: None,
         });
     }
+    let ran = match record.paced_with_plant(&plant) {
+        Some(r) => Ran::Paced(r),
+        None if paced.is_some() && error.is_none() => {
+            anyhow::bail!("the plant of a paced loop recorded no paced steps")
+        }
+        None => Ran::Lockstep(record.with_plant(&plant)),
+    };
     Ok(Ok(ProcessLoop {
-        result: record.with_plant(&plant),
+        ran,
         processes,
         error,
     }))

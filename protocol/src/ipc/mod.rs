@@ -54,7 +54,7 @@ pub use coordinator::{
 };
 pub use liveness::{count_live_nodes, live_nodes};
 pub use node::{NodeEvent, NodeLink, NodeOptions, ReceivedPrediction};
-pub use plant::{NodePlantPorts, PlantClient, PlantEvent, PlantLink, PLANT_NODE_NAME};
+pub use plant::{ArmPlan, NodePlantPorts, PlantClient, PlantEvent, PlantLink, PLANT_NODE_NAME};
 
 #[cfg(doc)]
 use crate::naming::{run_config, service_name, Channel};

@@ -50,6 +50,17 @@ pub enum PlantEvent {
     TerminationRequested,
 }
 
+/// A plan an arm handed over, as the plant received it (checked).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ArmPlan {
+    /// The arm.
+    pub arm: SubsystemId,
+    /// The step it was made for.
+    pub step: u64,
+    /// Its `2N` feed-forward torques.
+    pub torques: Vec<f64>,
+}
+
 /// The plant's end: the services of the loop's plant, created for `subsystems`.
 #[derive(Debug)]
 pub struct PlantLink {
@@ -153,6 +164,40 @@ impl PlantLink {
         failure.map_or(Ok(plan), Err)
     }
 
+    /// A command that arrived during [`Self::wait_plans`], oldest first.
+    pub fn take_command(&mut self) -> Option<ToPlant> {
+        self.pending.pop_front()
+    }
+
+    /// Paced by the wall clock: waits until a plan of any step or a command arrives, or
+    /// `deadline` passes; returns the plans (of `len` numbers, checked) and queues the
+    /// commands ([`Self::take_command`]). The coordinator's death, once seen, is
+    /// `Err(CoordinatorDied)`, a signal `Err(Interrupted)`.
+    pub fn wait_plans(
+        &mut self,
+        nonce: u64,
+        len: usize,
+        deadline: Instant,
+    ) -> Result<Vec<ArmPlan>, ProtocolError> {
+        let mut listeners: Vec<Watched<'_>> = self
+            .plans
+            .iter()
+            .map(|(_, rx)| (&rx.listener, rx.name.as_str()))
+            .collect();
+        listeners.push((&self.commands.listener, self.commands.name.as_str()));
+        let waiter = waiter(&self.node, &listeners, self.liveness);
+        let mut wait = PlansWait {
+            plans: &self.plans,
+            commands: &self.commands,
+            nonce,
+            len,
+            got: Vec::new(),
+            pending: &mut self.pending,
+            seen: &mut self.coordinator_seen,
+        };
+        waiter.run(deadline, &mut wait)
+    }
+
     /// Reports `message` to the coordinator.
     pub fn report(&self, message: &FromPlant) -> Result<(), ProtocolError> {
         Ok(self.reports.send((), &message.encode()?)?)
@@ -204,12 +249,7 @@ impl Wait for CommandWait<'_> {
         if wake.terminate {
             return Ok(Some(PlantEvent::TerminationRequested));
         }
-        if let Some(scan) = &wake.scan {
-            *self.seen |= scan.found_alive(COORDINATOR_NODE_NAME);
-            if *self.seen && peer_died(scan, wake, COORDINATOR_NODE_NAME) {
-                return Err(LinkError::CoordinatorDied.into());
-            }
-        }
+        coordinator_gone(wake, self.seen)?;
         Ok(None)
     }
 
@@ -255,6 +295,75 @@ fn silent(peer: &'static str, what: &str, started: Instant) -> ProtocolError {
         waited_ms: started.elapsed().as_millis(),
     }
     .into()
+}
+
+/// The plant's wait for plans (paced by the wall clock).
+struct PlansWait<'a> {
+    plans: &'a [(SubsystemId, Rx<f64, PlantHeader>)],
+    commands: &'a Rx<u8, ()>,
+    nonce: u64,
+    len: usize,
+    got: Vec<ArmPlan>,
+    pending: &'a mut VecDeque<ToPlant>,
+    seen: &'a mut bool,
+}
+
+impl Wait for PlansWait<'_> {
+    type Output = Vec<ArmPlan>;
+
+    fn done(&mut self) -> Option<Vec<ArmPlan>> {
+        (!self.got.is_empty() || !self.pending.is_empty()).then(|| std::mem::take(&mut self.got))
+    }
+
+    fn drain(&mut self, _: &[bool]) -> Result<(), ProtocolError> {
+        let mut failure = None;
+        for (arm, rx) in self.plans {
+            rx.drain(|sample| {
+                let header = sample.user_header();
+                match header.check(
+                    sample.payload(),
+                    PlantKind::Plan,
+                    self.nonce,
+                    *arm,
+                    self.len,
+                ) {
+                    Ok(()) => self.got.push(ArmPlan {
+                        arm: *arm,
+                        step: header.step,
+                        torques: sample.payload().to_vec(),
+                    }),
+                    Err(e) => {
+                        failure.get_or_insert(invalid(&rx.name)(e));
+                    }
+                }
+            })?;
+        }
+        drain_decoded(self.commands, ToPlant::decode, self.pending)?;
+        failure.map_or(Ok(()), Err)
+    }
+
+    fn woke(&mut self, wake: &Wake) -> Result<Option<Vec<ArmPlan>>, ProtocolError> {
+        coordinator_gone(wake, self.seen)?;
+        Ok(None)
+    }
+
+    fn timed_out(&mut self) -> Result<Vec<ArmPlan>, ProtocolError> {
+        Ok(std::mem::take(&mut self.got))
+    }
+}
+
+/// `Err` on a signal, or when the coordinator, once seen alive (`seen`), is dead.
+fn coordinator_gone(wake: &Wake, seen: &mut bool) -> Result<(), ProtocolError> {
+    if wake.terminate {
+        return Err(LinkError::Interrupted.into());
+    }
+    if let Some(scan) = &wake.scan {
+        *seen |= scan.found_alive(COORDINATOR_NODE_NAME);
+        if *seen && peer_died(scan, wake, COORDINATOR_NODE_NAME) {
+            return Err(LinkError::CoordinatorDied.into());
+        }
+    }
+    Ok(())
 }
 
 /// Whether the scan says `name` died: listed dead, or, after a dead-notifier event, no
@@ -325,6 +434,17 @@ impl PlantClient {
             started: Instant::now(),
         };
         waiter.run(deadline, &mut wait)
+    }
+}
+
+impl PlantClient {
+    /// A report that already arrived, if any (a wait of a millisecond at most).
+    pub fn try_report(&self) -> Result<Option<FromPlant>, ProtocolError> {
+        match self.wait_report(Instant::now() + Duration::from_millis(1), "a queued report") {
+            Ok(r) => Ok(Some(r)),
+            Err(ProtocolError::Link(LinkError::PeerSilent { .. })) => Ok(None),
+            Err(e) => Err(e),
+        }
     }
 }
 
