@@ -1,9 +1,9 @@
 //! The `mpc` section of `launch bench`: closed loops by spawning `launch mpc` (this
 //! executable) and reading its `mpc.json`. `dual-arm-push` (its 20 steps) as processes
 //! and in-process, side by side; as processes the real-time iteration (one outer
-//! iteration per step) against the converged centralised loop; in-process paced by the
-//! wall clock over 50 steps (`--realtime`); and, unless `--quick`, `ring-16` with the same
-//! push as processes.
+//! iteration per step) against the converged centralised loop; paced by the wall clock
+//! over 50 steps (`--realtime`), as processes and in-process; and, unless `--quick`,
+//! `ring-16` with the same push as processes.
 
 use std::path::Path;
 use std::process::Command;
@@ -74,10 +74,11 @@ pub struct MpcBench {
     loops: Vec<LoopFigures>,
     /// The real-time iteration as processes (one outer iteration per step).
     rti: LoopFigures,
-    /// Paced by the wall clock (`--realtime`, one `T` per step, in-process) over
-    /// [`REALTIME_STEPS`] steps: steps whose plan missed its deadline.
+    /// Paced by the wall clock (`--realtime`, one `T` per step) over [`REALTIME_STEPS`]
+    /// steps: steps whose plan missed its deadline, as processes and in-process.
     realtime_steps: usize,
     realtime_misses: u64,
+    realtime_in_process_misses: u64,
 }
 
 /// Steps of the paced run.
@@ -152,20 +153,21 @@ pub fn run(out: &Path, quick: bool, say: &dyn Fn(&str)) -> Result<MpcBench> {
         &["--iterations-per-step", "1"],
     )?);
     say(&format!(
-        "{SCENARIO}: paced by the wall clock over {REALTIME_STEPS} steps, in-process"
+        "{SCENARIO}: paced by the wall clock over {REALTIME_STEPS} steps, as processes and in-process"
     ));
     let steps = REALTIME_STEPS.to_string();
-    let paced = launch_mpc(
-        out,
-        "mpc-realtime",
-        SCENARIO,
-        &["--transport", "in-process", "--realtime", "--steps", &steps],
-    )?;
+    let paced = ["--realtime", "--steps", &steps];
+    let misses = |r: Value| r["deadline_misses"].as_u64().unwrap_or(0);
+    let processes = misses(launch_mpc(out, "mpc-realtime", SCENARIO, &paced)?);
+    let mut args = in_process.to_vec();
+    args.extend_from_slice(&paced);
+    let threads = misses(launch_mpc(out, "mpc-realtime-in-process", SCENARIO, &args)?);
     Ok(MpcBench {
         loops,
         rti,
         realtime_steps: REALTIME_STEPS,
-        realtime_misses: paced["deadline_misses"].as_u64().unwrap_or(0),
+        realtime_misses: processes,
+        realtime_in_process_misses: threads,
     })
 }
 
@@ -199,8 +201,8 @@ pub fn markdown(m: &MpcBench) -> String {
     s.push_str(&format!(
         "Real-time iteration ({}, {}, 1 outer iteration per step): J_cl {:.9}, {:.2e} relative to \
          the converged centralised loop, applied torques within {:.2e} N m, warm steps {} at the \
-         median. Paced by the wall clock (--realtime, in-process) over {} steps: {} deadline \
-         misses.\n\n",
+         median. Paced by the wall clock (--realtime) over {} steps: {} deadline misses as \
+         processes, {} in-process.\n\n",
         m.rti.scenario,
         m.rti.transport,
         m.rti.closed_loop_cost,
@@ -209,6 +211,7 @@ pub fn markdown(m: &MpcBench) -> String {
         ms(m.rti.warm_solve_median),
         m.realtime_steps,
         m.realtime_misses,
+        m.realtime_in_process_misses,
     ));
     s
 }
