@@ -15,6 +15,8 @@
 //! interactions the object receives).
 
 use crate::scalar::{v2, Real};
+
+mod partials;
 use crate::scenario::{ArmSpec, ObjectSpec, Scenario};
 
 /// `B^{-1} = [[1, 1], [0, 1]]` applied to `a`.

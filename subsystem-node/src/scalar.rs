@@ -7,6 +7,8 @@
 //! finite differences.
 
 use std::fmt::Debug;
+
+use crate::model::{ArmModel, ArmTrig};
 use std::ops::{Add, AddAssign, Div, Mul, MulAssign, Neg, Sub, SubAssign};
 
 /// A real number type: `f64` or a dual number over it.
@@ -34,6 +36,64 @@ pub trait Real:
     fn re(self) -> f64;
     /// `(sin self, cos self)`.
     fn sin_cos(self) -> (Self, Self);
+
+    /// [`ArmTrig::new`] as the sweeps evaluate it on this scalar (see
+    /// [`Real::arm_derivative`]).
+    #[inline(always)]
+    fn arm_trig(q: [Self; 2]) -> ArmTrig<Self> {
+        ArmTrig::new(q)
+    }
+
+    /// [`ArmModel::position_at`] as the sweeps evaluate it on this scalar; `q` are the
+    /// angles `t` was formed from (see [`Real::arm_derivative`]).
+    #[inline(always)]
+    fn arm_position(arm: &ArmModel, t: &ArmTrig<Self>, q: [Self; 2]) -> [Self; 2] {
+        let _ = q;
+        arm.position_at(t)
+    }
+
+    /// [`ArmModel::position_vjp_at`] as the sweeps evaluate it on this scalar; `q` are
+    /// the angles `t` was formed from (see [`Real::arm_derivative`]).
+    #[inline(always)]
+    fn arm_position_vjp(
+        arm: &ArmModel,
+        t: &ArmTrig<Self>,
+        q: [Self; 2],
+        p_bar: [Self; 2],
+    ) -> [Self; 2] {
+        let _ = q;
+        arm.position_vjp_at(t, p_bar)
+    }
+
+    /// [`ArmModel::derivative_at`] as the sweeps evaluate it on this scalar: the generic
+    /// code on `f64`, the closed-form partials on [`Dual`].
+    #[inline(always)]
+    fn arm_derivative(
+        arm: &ArmModel,
+        t: &ArmTrig<Self>,
+        x: &[Self; 4],
+        tau_ff: [Self; 2],
+        z: [Self; 2],
+    ) -> [Self; 4] {
+        arm.derivative_at(t, x, tau_ff, z)
+    }
+
+    /// [`ArmModel::derivative_vjp_at`] as the sweeps evaluate it on this scalar (see
+    /// [`Real::arm_derivative`]).
+    #[inline(always)]
+    fn arm_derivative_vjp(
+        arm: &ArmModel,
+        t: &ArmTrig<Self>,
+        x: &[Self; 4],
+        z: [Self; 2],
+        k: &[Self; 4],
+        k_bar: &[Self; 4],
+        x_bar: &mut [Self; 4],
+        tau_bar: &mut [Self; 2],
+        z_bar: &mut [Self; 2],
+    ) {
+        arm.derivative_vjp_at(t, x, z, k, k_bar, x_bar, tau_bar, z_bar)
+    }
 }
 
 impl Real for f64 {
@@ -211,6 +271,47 @@ impl<const D: usize> Real for Dual<D> {
             dc[k] = -s * self.d[k];
         }
         (Self { v: s, d: ds }, Self { v: c, d: dc })
+    }
+    #[inline(always)]
+    fn arm_trig(q: [Self; 2]) -> ArmTrig<Self> {
+        ArmTrig::new_dual(q)
+    }
+    #[inline(always)]
+    fn arm_position(arm: &ArmModel, t: &ArmTrig<Self>, q: [Self; 2]) -> [Self; 2] {
+        arm.position_dual(t, q)
+    }
+    #[inline(always)]
+    fn arm_position_vjp(
+        arm: &ArmModel,
+        t: &ArmTrig<Self>,
+        q: [Self; 2],
+        p_bar: [Self; 2],
+    ) -> [Self; 2] {
+        arm.position_vjp_dual(t, q, p_bar)
+    }
+    #[inline(always)]
+    fn arm_derivative(
+        arm: &ArmModel,
+        t: &ArmTrig<Self>,
+        x: &[Self; 4],
+        tau_ff: [Self; 2],
+        z: [Self; 2],
+    ) -> [Self; 4] {
+        arm.derivative_dual(t, x, tau_ff, z)
+    }
+    #[inline(always)]
+    fn arm_derivative_vjp(
+        arm: &ArmModel,
+        t: &ArmTrig<Self>,
+        x: &[Self; 4],
+        z: [Self; 2],
+        k: &[Self; 4],
+        k_bar: &[Self; 4],
+        x_bar: &mut [Self; 4],
+        tau_bar: &mut [Self; 2],
+        z_bar: &mut [Self; 2],
+    ) {
+        arm.derivative_vjp_dual(t, x, z, k, k_bar, x_bar, tau_bar, z_bar)
     }
 }
 

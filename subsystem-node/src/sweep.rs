@@ -282,9 +282,10 @@ impl<T: Real> Sweep<T> {
             } else {
                 &self.stage_points
             };
-            let trig = ArmTrig::new([x[x_offset + 4 * a], x[x_offset + 4 * a + 1]]);
+            let q = [x[x_offset + 4 * a], x[x_offset + 4 * a + 1]];
+            let trig = T::arm_trig(q);
             self.trig[n * na + a] = trig;
-            let p = self.arms[a].position_at(&trig);
+            let p = T::arm_position(&self.arms[a], &trig, q);
             self.positions[a * seq + 2 * n] = p[0];
             self.positions[a * seq + 2 * n + 1] = p[1];
         }
@@ -362,7 +363,7 @@ impl<T: Real> Sweep<T> {
                         inputs.tau_ff[a * 2 * self.intervals + 2 * k + 1],
                     ];
                     let z = self.arm_input(inputs, a, n);
-                    let d = self.arms[a].derivative_at(&self.trig[n * na + a], &xs, tau, z);
+                    let d = T::arm_derivative(&self.arms[a], &self.trig[n * na + a], &xs, tau, z);
                     self.stage_derivs[base + 4 * a..base + 4 * a + 4].copy_from_slice(&d);
                 }
                 if self.cluster.object {
@@ -521,7 +522,13 @@ impl<T: Real> Sweep<T> {
             if self.cluster.object {
                 pb = v2::add(pb, v2::mat_t(&self.arms[a].stiffness, s_bar));
             }
-            let qb = self.arms[a].position_vjp_at(&self.trig[n * na + a], pb);
+            let x = if from_states {
+                &self.states
+            } else {
+                &self.stage_points
+            };
+            let q = [x[x_offset + 4 * a], x[x_offset + 4 * a + 1]];
+            let qb = T::arm_position_vjp(&self.arms[a], &self.trig[n * na + a], q, pb);
             self.stage_bar[4 * a] += qb[0];
             self.stage_bar[4 * a + 1] += qb[1];
         }
@@ -568,7 +575,8 @@ impl<T: Real> Sweep<T> {
                     let mut xb = [T::default(); 4];
                     let mut tb = [T::default(); 2];
                     let mut zb = [T::default(); 2];
-                    self.arms[a].derivative_vjp_at(
+                    T::arm_derivative_vjp(
+                        &self.arms[a],
                         &self.trig[n * na + a],
                         &xs,
                         z,
