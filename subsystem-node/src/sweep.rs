@@ -30,6 +30,15 @@
 use crate::model::{ArmModel, ArmTrig, ObjectModel, Problem};
 use crate::scalar::{v2, Real};
 
+/// The four numbers of `s` from `at`, borrowed: copying four `Dual<10>` for each arm call
+/// measured ~6% of a Hessian's sweeps.
+#[inline(always)]
+fn four<T>(s: &[T], at: usize) -> &[T; 4] {
+    s[at..at + 4]
+        .try_into()
+        .expect("a range of four numbers is an array of four")
+}
+
 /// Which subsystems integrate together.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Cluster {
@@ -357,13 +366,13 @@ impl<T: Real> Sweep<T> {
                 let n = 4 * j + c;
                 self.sample_outputs(inputs, base, false, n);
                 for a in 0..na {
-                    let xs: [T; 4] = std::array::from_fn(|r| self.stage_points[base + 4 * a + r]);
+                    let xs = four(&self.stage_points, base + 4 * a);
                     let tau = [
                         inputs.tau_ff[a * 2 * self.intervals + 2 * k],
                         inputs.tau_ff[a * 2 * self.intervals + 2 * k + 1],
                     ];
                     let z = self.arm_input(inputs, a, n);
-                    let d = T::arm_derivative(&self.arms[a], &self.trig[n * na + a], &xs, tau, z);
+                    let d = T::arm_derivative(&self.arms[a], &self.trig[n * na + a], xs, tau, z);
                     self.stage_derivs[base + 4 * a..base + 4 * a + 4].copy_from_slice(&d);
                 }
                 if self.cluster.object {
@@ -568,9 +577,9 @@ impl<T: Real> Sweep<T> {
                 let base = (j * 4 + c) * nx;
                 self.stage_bar.iter_mut().for_each(|v| *v = T::default());
                 for a in 0..na {
-                    let xs: [T; 4] = std::array::from_fn(|r| self.stage_points[base + 4 * a + r]);
-                    let kd: [T; 4] = std::array::from_fn(|r| self.stage_derivs[base + 4 * a + r]);
-                    let kb: [T; 4] = std::array::from_fn(|r| self.k_bar[c * nx + 4 * a + r]);
+                    let xs = four(&self.stage_points, base + 4 * a);
+                    let kd = four(&self.stage_derivs, base + 4 * a);
+                    let kb = four(&self.k_bar, c * nx + 4 * a);
                     let z = self.arm_input(inputs, a, n);
                     let mut xb = [T::default(); 4];
                     let mut tb = [T::default(); 2];
@@ -578,10 +587,10 @@ impl<T: Real> Sweep<T> {
                     T::arm_derivative_vjp(
                         &self.arms[a],
                         &self.trig[n * na + a],
-                        &xs,
+                        xs,
                         z,
-                        &kd,
-                        &kb,
+                        kd,
+                        kb,
                         &mut xb,
                         &mut tb,
                         &mut zb,

@@ -38,11 +38,11 @@ impl<const D: usize> ArmTrig<Dual<D>> {
             return ArmTrig::new(q);
         }
         let t = ArmTrig::new([q[0].v, q[1].v]);
-        let lane = |v: f64, c: f64, d: &[f64; D]| Dual {
-            v,
-            d: std::array::from_fn(|l| c * d[l]),
-        };
-        let dd: [f64; D] = std::array::from_fn(|l| q[0].d[l] - q[1].d[l]);
+        let mut dd = [0.0; D];
+        for l in 0..D {
+            dd[l] = q[0].d[l] - q[1].d[l];
+        }
+        let lane = scaled::<D>;
         Self {
             s1: lane(t.s1, t.c1, &q[0].d),
             c1: lane(t.c1, -t.s1, &q[0].d),
@@ -52,6 +52,17 @@ impl<const D: usize> ArmTrig<Dual<D>> {
             cd: lane(t.cd, -t.sd, &dd),
         }
     }
+}
+
+/// `v + c d eps` (plain loops: `std::array::from_fn` over the lanes measured slower here,
+/// left out of line with its result copied).
+#[inline(always)]
+fn scaled<const D: usize>(v: f64, c: f64, d: &[f64; D]) -> Dual<D> {
+    let mut out = Dual { v, d: [0.0; D] };
+    for l in 0..D {
+        out.d[l] = c * d[l];
+    }
+    out
 }
 
 #[inline(always)]
@@ -141,10 +152,23 @@ impl ArmModel {
         let p = self.position_at(&tv);
         let (_, du1) = self.unit(tv.s1, tv.c1);
         let (_, du2) = self.unit(tv.s2, tv.c2);
-        std::array::from_fn(|r| Dual {
-            v: p[r],
-            d: std::array::from_fn(|l| self.l1 * du1[r] * q[0].d[l] + self.l2 * du2[r] * q[1].d[l]),
-        })
+        let mut out = [
+            Dual {
+                v: p[0],
+                d: [0.0; D],
+            },
+            Dual {
+                v: p[1],
+                d: [0.0; D],
+            },
+        ];
+        for (r, o) in out.iter_mut().enumerate() {
+            let (c1, c2) = (self.l1 * du1[r], self.l2 * du2[r]);
+            for l in 0..D {
+                o.d[l] = c1 * q[0].d[l] + c2 * q[1].d[l];
+            }
+        }
+        out
     }
 
     /// [`Self::position_vjp_at`] on dual numbers: `d(l_j u'(q_j) . p_bar) = l_j (u'(q_j)
@@ -166,17 +190,24 @@ impl ArmModel {
         let (u2, du2) = self.unit(tv.s2, tv.c2);
         let ls = [self.l1, self.l2];
         let (u, du) = ([u1, u2], [du1, du2]);
-        std::array::from_fn(|j| {
-            let curvature = v2::dot(u[j], pb);
+        let mut out = [
             Dual {
-                v: qb[j],
-                d: std::array::from_fn(|l| {
-                    ls[j]
-                        * (du[j][0] * p_bar[0].d[l] + du[j][1] * p_bar[1].d[l]
-                            - curvature * q[j].d[l])
-                }),
+                v: qb[0],
+                d: [0.0; D],
+            },
+            Dual {
+                v: qb[1],
+                d: [0.0; D],
+            },
+        ];
+        for (j, o) in out.iter_mut().enumerate() {
+            let curvature = v2::dot(u[j], pb);
+            for l in 0..D {
+                o.d[l] = ls[j]
+                    * (du[j][0] * p_bar[0].d[l] + du[j][1] * p_bar[1].d[l] - curvature * q[j].d[l]);
             }
-        })
+        }
+        out
     }
 
     /// [`Self::derivative_at`] on dual numbers from [`Self::derivative_partials`].
