@@ -118,9 +118,7 @@ impl LoopRecord {
             push_forces: plant.push_forces.clone(),
         }
     }
-}
 
-impl LoopRecord {
     /// A paced loop's result: the plant's steps, trajectory and cost, the coordinator's
     /// plans that arrived while the loop ran, at the plant's arrival times. `None`
     /// unless the plant was paced.
