@@ -196,7 +196,7 @@ fn an_output_folder_that_cannot_be_written_is_refused_before_any_work() {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o555)).is_ok()
     };
-    if !util::prerequisite(
+    if !armada_tests::prerequisite(
         "an unwritable folder",
         locked_ok,
         "chattr (e2fsprogs) as root",

@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use util::{bin, find_program, prerequisite, Fixture};
+use armada_tests::{find_program, prerequisite};
+use util::{bin, Fixture};
 
 const LONG: Duration = Duration::from_secs(180);
 /// Chromium's virtual time for the played page: 3 s at the page's default speed of
