@@ -33,6 +33,8 @@ nothing. The hosts of different PREFIXes share no link (nor with the real machin
 two PREFIXes with the same subnet can be up at once.
 
 up and link up return once the pairs carry traffic.
+exec: CMD starts in the current folder (that path inside the host: the same files,
+except below /dev/shm and /tmp/iceoryx2).
 addr: PEER is the hub by default, and the second NAME for the hub itself.
 link: for the hub, all of its ends at once.
 down: every process inside the hosts is killed (SIGKILL); their /dev/shm and
@@ -211,7 +213,7 @@ cmd_exec() {
   load "$1"
   holder_of "$1" "$2"
   shift 3
-  exec nsenter -t "$HOLDER" -m -n -- "$@"
+  exec nsenter -t "$HOLDER" -m -n --wd="$PWD" -- "$@"
 }
 
 cmd_addr() {

@@ -174,6 +174,11 @@ fn hosts_meet_over_their_pairs_only_and_leave_nothing_behind() {
         );
     }
 
+    // Commands start in the caller's folder.
+    let here = std::env::current_dir().expect("current folder");
+    let (code, output) = run_in(&hosts, "b", "pwd", &[]);
+    assert_eq!((code, Path::new(output.trim())), (Some(0), here.as_path()));
+
     // (c) b drops off the network and comes back; c stays on it meanwhile.
     hosts.link("b", false);
     assert_unreachable(&hosts, "b", a_to_b);
