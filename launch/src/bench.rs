@@ -1,9 +1,10 @@
 //! `launch bench`: round cost against its floors and scaling over `ring-n`, measured
 //! side by side in one run by spawning `launch run` (this executable) and reading each
 //! run's `result.json`; and the closed loop ([`mpc`], `launch mpc`). Writes `bench.json`
-//! and `bench.md`.
+//! and `bench.md`. Across two simulated hosts: [`multi_host`].
 
 mod mpc;
+mod multi_host;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
@@ -128,6 +129,7 @@ struct Bench {
     round_cost: RoundCost,
     scaling: Vec<Scaling>,
     mpc: mpc::MpcBench,
+    multi_host: multi_host::MultiHost,
 }
 
 fn launch_run(out: &Path, case: &str, args: &[&str]) -> Result<Value> {
@@ -376,12 +378,14 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
         });
     }
     let mpc = mpc::run(out, args.quick, &say)?;
+    let multi_host = multi_host::run(out, &say)?;
     let bench = Bench {
         machine: machine(),
         quick: args.quick,
         round_cost,
         scaling,
         mpc,
+        multi_host,
     };
     let md = markdown(&bench);
     write_output(out, "bench.json", &serde_json::to_string_pretty(&bench)?)?;
@@ -470,5 +474,6 @@ fn markdown(b: &Bench) -> String {
     }
     s.push('\n');
     s.push_str(&mpc::markdown(&b.mpc));
+    s.push_str(&multi_host::markdown(&b.multi_host));
     s
 }

@@ -61,6 +61,7 @@ pub enum Command {
   launch run ring-8 --restart 2           respawn a node that dies, up to twice
   launch run --method anderson            another coordination method
   launch run ring-4 --transport in-process --out out/ring-4
+  launch run --place arm-2=b --connect tcp/10.77.1.2:7447   arm-2 on host b
   launch run my.toml                      a scenario file (see launch scenario)")]
     Run(RunArgs),
     /// Solves the whole problem in one process (the reference).
@@ -117,6 +118,13 @@ pub enum Command {
     #[command(after_help = "Example (the coordinator of run r1 runs the loop):
   launch plant --run r1 dual-arm-push --steps 20 --record out/mpc/plant.json")]
     Plant(coordinator::plant_process::PlantArgs),
+    /// Runs the agent of this machine for runs placed across hosts: it joins the zenoh
+    /// network, relays the runs' services and starts the nodes placed here.
+    #[command(after_help = "Examples (README \"More than one machine\"):
+  launch host b --listen tcp/10.77.1.2:7447     wait for the other hosts
+  launch host c --connect tcp/10.77.1.2:7447    join through host b's agent
+  launch host b --listen tls/10.77.1.2:7447 --tls-cert b.pem --tls-key b.key --tls-ca ca.pem")]
+    Host(crate::host::HostArgs),
 }
 
 impl Command {
@@ -124,7 +132,7 @@ impl Command {
     pub fn is_role(&self) -> bool {
         matches!(
             self,
-            Command::Coordinator(_) | Command::Node(_) | Command::Plant(_)
+            Command::Coordinator(_) | Command::Node(_) | Command::Plant(_) | Command::Host(_)
         )
     }
 }
@@ -159,6 +167,8 @@ pub struct RunArgs {
     pub reliability: crate::processes::ReliabilityArgs,
     #[command(flatten)]
     pub guard: crate::guard::GuardArgs,
+    #[command(flatten)]
+    pub placement: crate::host::PlaceArgs,
     /// Benchmarking only: the nodes answer with zeros at once (the floor of a round).
     #[arg(long, hide = true)]
     pub trivial_nodes: bool,
@@ -206,6 +216,7 @@ pub fn run(cli: Cli) -> Result<ExitCode> {
         Some(Command::Coordinator(args)) => Ok(coordinator::process::main(&args)),
         Some(Command::Node(args)) => Ok(subsystem_node::node::process::main(&args)),
         Some(Command::Plant(args)) => Ok(coordinator::plant_process::main(&args)),
+        Some(Command::Host(args)) => Ok(crate::host::agent::main(&args)),
         None => run_hierarchical(cli.run, quiet),
     }
 }

@@ -13,6 +13,7 @@ mod common;
 mod compare;
 mod figures;
 mod guard;
+mod host;
 mod motion;
 mod mpc;
 mod outputs;

@@ -195,8 +195,12 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
     let problem = Problem::new(&scenario);
     let options = args.options();
     options.validate()?;
-    let placement = coordinator::resources::Placement::Processes;
-    coordinator::machine::guard(&scenario, &options, placement, args.guard.max_processes)?;
+    let placement = args.placement.placement(&problem)?;
+    if !placement.remote.is_empty() && args.reliability.restart > 0 {
+        bail!("--restart respawns nodes of this host only: drop it, or --place");
+    }
+    let resources = coordinator::resources::Placement::Processes;
+    coordinator::machine::guard(&scenario, &options, resources, args.guard.max_processes)?;
     crate::common::prepare_output_dir(&args.out)?;
     let coordinator_program = Program::role("coordinator")?;
     let node_program = Program::node()?;
@@ -207,7 +211,11 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         .collect();
     names.push("object".into());
 
+    names.retain(|n| !placement.is_remote(n));
+
     let rust_log = child_log(quiet);
+    let mut placed =
+        crate::host::Placed::start(&args.placement, &placement, &run, &problem, &rust_log)?;
     let mut c = coordinator_program.command();
     // Every coordination setting in one JSON argument: no flag mapping to keep in step
     // with the methods.
@@ -231,8 +239,15 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
         &rust_log,
         max_restarts,
         Vec::new(),
+        &mut || placed.iter_mut().for_each(crate::host::Placed::stop),
     )?;
-    let code = match ended.check()? {
+    let checked = ended
+        .check()
+        .map_err(|e| match placed.as_ref().map(|p| p.losses()) {
+            Some(lost) if !lost.is_empty() => e.context(format!("lost: {}", lost.join("; "))),
+            _ => e,
+        });
+    let code = match checked? {
         Ok(code) => code,
         Err(interrupted) => return Ok(interrupted),
     };
@@ -315,7 +330,8 @@ impl Ended {
 
 /// Spawns the coordinator (`coordinator`, its command ready), one node per name in
 /// `names` and the `extra` processes (never respawned) of `run`, supervises them until
-/// every one has exited, removes the run's shared memory.
+/// every one has exited, calls `before_cleanup` (a relay between hosts stops there), and
+/// removes the run's shared memory.
 pub(crate) fn run_processes(
     run: &RunId,
     coordinator: Command,
@@ -324,6 +340,7 @@ pub(crate) fn run_processes(
     rust_log: &str,
     max_restarts: u32,
     extra: Vec<(String, Command)>,
+    before_cleanup: &mut dyn FnMut(),
 ) -> Result<Ended> {
     let run = run.clone();
     let rust_log = rust_log.to_owned();
@@ -381,6 +398,7 @@ pub(crate) fn run_processes(
             let _ = r.join();
         }
     }
+    before_cleanup();
     match remove_run_leftovers(&run) {
         Ok(removed) => debug!(run = %run, removed = removed.len(), "run leftovers removed"),
         Err(e) => warn!(run = %run, error = %e, "could not remove the run's shared memory"),
@@ -411,7 +429,7 @@ pub(crate) fn run_processes(
 }
 
 /// The command of node `name`; `incarnation` counts its restarts.
-fn node_command(
+pub(crate) fn node_command(
     program: &Program,
     run: &RunId,
     name: &str,

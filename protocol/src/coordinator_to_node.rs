@@ -10,7 +10,9 @@ use crate::{
 
 /// User header of the prediction service; the payload is `[f64]` in the crate's layout.
 #[repr(C)]
-#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 pub struct PredictionHeader {
     /// [`PROTOCOL_VERSION`] of the sender.
     pub protocol_version: u32,

@@ -321,6 +321,15 @@ pub enum LinkError {
     #[error("link closed: {0}")]
     Closed(String),
 
+    /// A relay between hosts got a frame that does not belong on its side.
+    #[error("relay of {subsystem}: {what}")]
+    Relay {
+        /// The subsystem whose services the frame came for.
+        subsystem: SubsystemId,
+        /// What was wrong.
+        what: String,
+    },
+
     /// Cleanup was asked for a run that still has live iceoryx2 nodes.
     #[error("run {run} still has {alive} live iceoryx2 node(s); refusing to remove its files")]
     RunStillAlive {

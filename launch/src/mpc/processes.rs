@@ -94,6 +94,7 @@ pub(super) fn run(
         &rust_log,
         args.reliability.restart,
         vec![("plant".into(), p)],
+        &mut || {},
     )?;
     let failed = match ended.check() {
         Ok(Err(interrupted)) => return Ok(Err(interrupted)),

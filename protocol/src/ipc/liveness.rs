@@ -25,12 +25,17 @@ pub(super) struct Scan {
 }
 
 impl Scan {
-    /// Whether the process `pid` registered as `name` is gone. Without a pid (not
-    /// registered yet): whether a dead node of that name was found and none is alive.
+    /// Whether the process `pid` registered as `name` is gone: no live node of that
+    /// process has that name (one process may hold the nodes of several subsystems: a
+    /// relay's stand-ins, `relay`). Without a pid (not registered yet): whether a dead node
+    /// of that name was found and none is alive.
     pub(super) fn is_gone(&self, name: &str, pid: Option<u32>) -> bool {
         match pid {
-            // The pid alone: it names the process even if its node details are unreadable.
-            Some(pid) => !self.alive.iter().any(|(_, p)| *p == pid),
+            // A node whose details are unreadable counts by its pid alone.
+            Some(pid) => !self
+                .alive
+                .iter()
+                .any(|(n, p)| *p == pid && (n == name || n.is_empty())),
             None => {
                 self.dead.iter().any(|(n, _)| n == name)
                     && !self.alive.iter().any(|(n, _)| n == name)

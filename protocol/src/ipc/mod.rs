@@ -30,7 +30,8 @@
 //! Files: `ports` (the sending and receiving halves, their builders and sizes), `opening`
 //! (a node's retrying open), `wait` (the waiter), `liveness` (node scans), `cleanup` (a
 //! run's files), `coordinator` and `coordinator_wait` (the coordinator's end and its two
-//! waits), `node` (a node's end and its wait), `plant` (the closed loop's plant: its end, the
+//! waits), `node` (a node's end and its wait), `relay` (a subsystem's services relayed
+//! between hosts), `plant` (the closed loop's plant: its end, the
 //! coordinator's and a node's), `logging` (iceoryx2's own log).
 //!
 //! Ports of `ipc::Service` are not `Send`: build a link in the thread that uses it.
@@ -44,6 +45,7 @@ mod node;
 mod opening;
 mod plant;
 mod ports;
+mod relay;
 mod wait;
 
 pub use cleanup::{
@@ -55,6 +57,10 @@ pub use coordinator::{
 pub use liveness::{count_live_nodes, live_nodes};
 pub use node::{NodeEvent, NodeLink, NodeOptions, ReceivedPrediction};
 pub use plant::{ArmPlan, NodePlantPorts, PlantClient, PlantEvent, PlantLink, PLANT_NODE_NAME};
+pub use ports::install_signal_handler;
+pub use relay::{
+    Delivered, Frame, RelayIn, RelayOut, RelaySide, RelayState, Relayed, RELAY_NODE_NAME,
+};
 
 #[cfg(doc)]
 use crate::naming::{run_config, service_name, Channel};

@@ -177,6 +177,14 @@ pub(super) fn make_node(run: &RunId, name: &str) -> Result<Node<Svc>, LinkError>
     Ok(node)
 }
 
+/// Installs iceoryx2's SIGINT/SIGTERM handler (and its log bridge) now. A process that
+/// also handles the signals itself (with `signal-hook`, which calls the handler that was
+/// there before its own) installs this one first, so that both see every signal.
+pub fn install_signal_handler() {
+    logging::install(None);
+    let _ = SignalHandler::termination_requested();
+}
+
 /// `Err(Interrupted)` if a termination request is pending: iceoryx2 calls that a signal
 /// interrupted fail with an error of their own.
 pub(super) fn check_termination(node: &Node<Svc>) -> Result<(), LinkError> {
