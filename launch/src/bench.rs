@@ -25,6 +25,9 @@ pub struct BenchArgs {
     /// Output folder for bench.json, bench.md and every run's files.
     #[arg(long, default_value = "out/bench")]
     pub out: PathBuf,
+    /// Only the section across two simulated hosts (needs root; `multi_host.json`).
+    #[arg(long)]
+    pub multi_host_only: bool,
 }
 
 /// Round cost on `dual-arm`.
@@ -199,6 +202,14 @@ pub fn run(args: BenchArgs, quiet: bool) -> Result<ExitCode> {
             eprintln!("bench: {m}");
         }
     };
+    if args.multi_host_only {
+        let m = multi_host::run(out, &say)?;
+        write_output(out, "multi_host.json", &serde_json::to_string_pretty(&m)?)?;
+        if !quiet {
+            print!("{}", multi_host::markdown(&m));
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     // The two transports alternate, ROUND_RUNS runs each, and every round of a
     // transport's runs is pooled: the machine's load drifts over seconds, and back-to-back
     // single runs measured overhead ratios of +0.25 and -0.29 on the same build.

@@ -28,17 +28,29 @@ fn tcp(addr: std::net::Ipv4Addr) -> String {
 
 /// Starts the agent of host `name` with `args` (endpoints); waits until it is up.
 fn agent(f: &mut Fixture, hosts: &Hosts, name: &str, args: &[&str], env: &[(&str, &str)]) -> usize {
-    let mut c = hosts.command(name, bin("launch"));
-    c.arg("host").arg(name).args(args);
+    agent_named(f, hosts, name, name, args, env)
+}
+
+/// Starts an agent that calls itself `agent_name` on host `host`.
+fn agent_named(
+    f: &mut Fixture,
+    hosts: &Hosts,
+    host: &str,
+    agent_name: &str,
+    args: &[&str],
+    env: &[(&str, &str)],
+) -> usize {
+    let mut c = hosts.command(host, bin("launch"));
+    c.arg("host").arg(agent_name).args(args);
     for (k, v) in env {
         c.env(k, v);
     }
-    let i = f.spawn(&format!("agent-{name}"), c);
+    let i = f.spawn(&format!("agent-{agent_name}"), c);
     let up = f.proc(i).wait_for_line("host agent up", UP);
     if !up {
         f.dump();
     }
-    assert!(up, "the agent of host {name} did not come up");
+    assert!(up, "the agent {agent_name} on host {host} did not come up");
     i
 }
 
@@ -415,4 +427,184 @@ fn two_runs_over_the_same_two_hosts_at_once() {
     );
     assert_clean(&hosts, "a");
     assert_clean(&hosts, "b");
+}
+
+/// `scripts/certs.sh DIR HOSTS...`: an authority in `dir` and a certificate per host.
+/// `None` (skipped loudly) without openssl.
+fn certs(dir: &Path, hosts: &[&str]) -> Option<()> {
+    let openssl = armada_tests::find_program(&["openssl"], &["/usr/bin/openssl"]);
+    if !armada_tests::prerequisite("openssl", openssl.is_some(), "apt-get install openssl") {
+        return None;
+    }
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/certs.sh");
+    let made = std::process::Command::new("bash")
+        .arg(script)
+        .arg(dir)
+        .args(hosts)
+        .output()
+        .expect("scripts/certs.sh");
+    assert!(
+        made.status.success(),
+        "certs.sh failed: {}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    Some(())
+}
+
+/// The TLS options of host `name` with the certificates in `dir`.
+fn tls_args(dir: &Path, name: &str) -> Vec<String> {
+    let file = |f: String| dir.join(f).display().to_string();
+    vec![
+        "--tls-cert".into(),
+        file(format!("{name}.pem")),
+        "--tls-key".into(),
+        file(format!("{name}.key")),
+        "--tls-ca".into(),
+        file("ca.pem".into()),
+    ]
+}
+
+#[test]
+fn tls_run_converges_and_hosts_without_the_authority_are_refused() {
+    let Some(hosts) = hosts_or_skip(&["a", "b"]) else {
+        return;
+    };
+    let mut f = Fixture::new();
+    let (ours, theirs) = (f.temp_dir("certs"), f.temp_dir("foreign"));
+    if certs(&ours, &["a", "b"])
+        .and(certs(&theirs, &["x"]))
+        .is_none()
+    {
+        return;
+    }
+    let b = format!("tls/{}:{PORT}", hosts.addr("b"));
+    let mut args = vec!["--listen".to_string(), b.clone()];
+    args.extend(tls_args(&ours, "b"));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let agent_b = agent(&mut f, &hosts, "b", &args, &[]);
+    // A host with a certificate of another authority, and one without TLS at all, try to
+    // join through b.
+    let mut x = vec!["--connect".to_string(), b.clone()];
+    x.extend(tls_args(&theirs, "x"));
+    let x: Vec<&str> = x.iter().map(String::as_str).collect();
+    agent_named(&mut f, &hosts, "a", "x", &x, &[]);
+    let plain = format!("tcp/{}:{PORT}", hosts.addr("b"));
+    agent_named(&mut f, &hosts, "a", "y", &["--connect", &plain], &[]);
+    assert!(
+        f.proc(agent_b).wait_for_line("DecryptError", UP)
+            || f.proc(agent_b).wait_for_line("InvalidContentType", UP),
+        "host b took no notice of the foreign host:\n{}",
+        f.proc(agent_b).output()
+    );
+    let mut run = vec![
+        "--connect".to_string(),
+        b.clone(),
+        "--host-name".into(),
+        "a".into(),
+    ];
+    run.extend(tls_args(&ours, "a"));
+    let place = |s: &str| -> Vec<String> {
+        let mut v = vec!["--place".to_string(), s.to_string()];
+        v.extend(run.iter().cloned());
+        v
+    };
+    // The run, with the foreign hosts still knocking, converges as on one host.
+    let placed = f.temp_dir("placed");
+    let args = place("arm-2=b");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (code, output) = run_on(&mut f, &hosts, "a", "dual-arm", &placed, &args, &[]);
+    assert_eq!(code, Some(0), "the run over TLS failed:\n{output}");
+    let local = f.temp_dir("local");
+    let (code, output) = run_on(&mut f, &hosts, "a", "dual-arm", &local, &[], &[]);
+    assert_eq!(code, Some(0), "one-host run failed:\n{output}");
+    let (diff, placed_j, local_j) = compare(&placed, &local);
+    assert!(diff <= 1e-12 && (placed_j - local_j).abs() <= 1e-12 * local_j.abs());
+    // Neither joined: nothing answers for them.
+    for host in ["x", "y"] {
+        let out = f.temp_dir(host);
+        let args = place(&format!("arm-2={host}"));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let (code, output) = run_on(&mut f, &hosts, "a", "dual-arm", &out, &args, &[]);
+        assert_ne!(code, Some(0), "a run reached host {host}:\n{output}");
+        assert!(
+            output.contains(&format!("host {host} did not answer")),
+            "host {host} was not refused:\n{output}"
+        );
+    }
+    // A launch without a certificate cannot join either.
+    let out = f.temp_dir("plain");
+    let (code, output) = run_on(
+        &mut f,
+        &hosts,
+        "a",
+        "dual-arm",
+        &out,
+        &[
+            "--place",
+            "arm-2=b",
+            "--connect",
+            &plain,
+            "--host-name",
+            "a",
+        ],
+        &[],
+    );
+    assert_ne!(code, Some(0), "a run without TLS reached host b:\n{output}");
+    assert!(output.contains("cannot join the zenoh network"), "{output}");
+    assert_clean(&hosts, "a");
+    assert_clean(&hosts, "b");
+}
+
+#[test]
+fn a_node_started_by_hand_on_host_b_joins_the_run() {
+    let Some((hosts, mut f, b, agent_b)) = hosts_a_b(&[]) else {
+        return;
+    };
+    let out = f.temp_dir("by-hand");
+    let place = [
+        "--place",
+        "arm-2=b",
+        "--by-hand",
+        "arm-2",
+        "--connect",
+        &b,
+        "--host-name",
+        "a",
+    ];
+    let i = spawn_run(&mut f, &hosts, "a", "dual-arm", &out, &place, &[]);
+    let needle = "by hand: launch node --run ";
+    assert!(
+        f.proc(i).wait_for_line(needle, UP),
+        "no run id to join:\n{}",
+        f.proc(i).output()
+    );
+    let line = f.proc(i).line(needle).expect("the line");
+    let run = line
+        .split(needle)
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .expect("run id");
+    // The agent relays but starts nothing: the node is the user's.
+    let mut c = hosts.command("b", bin("subsystem-node"));
+    c.args(["--run", run, "--subsystem", "arm-2"])
+        .env("RUST_LOG", "info");
+    let node = f.spawn("arm-2-by-hand", c);
+    let status = f.proc(i).wait_timeout(RUN);
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the run failed:\n{}",
+        f.proc(i).output()
+    );
+    assert!(
+        f.proc(node).wait_timeout(UP).is_some_and(|s| s.success()),
+        "{}",
+        f.proc(node).output()
+    );
+    let agent_log = f.proc(agent_b).output();
+    assert!(
+        !agent_log.contains("agent: node started"),
+        "the agent started a node:\n{agent_log}"
+    );
+    assert!(result(&out)["converged"].as_bool().unwrap_or(false));
+    ended_everywhere(&mut f, &hosts, agent_b);
 }

@@ -37,6 +37,9 @@ pub struct MultiHost {
     pub across_seconds: f64,
     /// `across_seconds / same_host_seconds` (goal: at most 2).
     pub across_ratio: f64,
+    /// The same runs to the first round with NSSE at most 1e-12 (the error test alone).
+    pub same_host_to_error_seconds: f64,
+    pub across_to_error_seconds: f64,
     /// Round trips of the default run, and the largest J difference of the placed runs
     /// from the one-host runs.
     pub rounds: u64,
@@ -131,6 +134,8 @@ fn skipped(why: &str) -> MultiHost {
         same_host_seconds: f64::NAN,
         across_seconds: f64::NAN,
         across_ratio: f64::NAN,
+        same_host_to_error_seconds: f64::NAN,
+        across_to_error_seconds: f64::NAN,
         ..MultiHost::default()
     }
 }
@@ -175,6 +180,7 @@ fn measure(hosts: &Hosts, endpoint: &str, out: &Path, say: &dyn Fn(&str)) -> Res
     let floor = ["--trivial-nodes", "--method", "anderson"];
     let (mut same, mut across, mut same_round, mut across_round) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut same_error, mut across_error) = (Vec::new(), Vec::new());
     let (mut rounds, mut max_cost_difference) = (0, 0.0f64);
     for k in 0..RUNS {
         say(&format!(
@@ -185,6 +191,8 @@ fn measure(hosts: &Hosts, endpoint: &str, out: &Path, say: &dyn Fn(&str)) -> Res
         let two = run_in(hosts, out, &format!("multi_host/across-{k}"), &place)?;
         same.push(number(&one["coordination_seconds"]));
         across.push(number(&two["coordination_seconds"]));
+        same_error.push(number(&one["error_met_seconds"]));
+        across_error.push(number(&two["error_met_seconds"]));
         rounds = two["rounds"].as_u64().unwrap_or(0);
         max_cost_difference =
             max_cost_difference.max((number(&one["cost"]) - number(&two["cost"])).abs());
@@ -202,6 +210,8 @@ fn measure(hosts: &Hosts, endpoint: &str, out: &Path, say: &dyn Fn(&str)) -> Res
         same_host_seconds: s,
         across_seconds: a,
         across_ratio: a / s,
+        same_host_to_error_seconds: super::quantile(same_error, 0.5),
+        across_to_error_seconds: super::quantile(across_error, 0.5),
         rounds,
         max_cost_difference,
     })
@@ -243,11 +253,13 @@ pub fn markdown(m: &MultiHost) -> String {
     let ms = |s: f64| format!("{:.3} ms", s * 1e3);
     format!(
         "Across hosts (dual-arm, arm-2 on host b over zenoh, median of {RUNS} alternating runs): \
-         round trip {} on one host, {} across; to the full stopping test {} on one host, {} \
-         across ({:.2}x; goal at most 2x), {} round trips; J of the placed runs within {:.1e} \
-         of the one-host runs.\n",
+         round trip {} on one host, {} across; to NSSE <= 1e-12 {} on one host, {} across; \
+         to the full stopping test {} on one host, {} across ({:.2}x; goal at most 2x), {} \
+         round trips; J of the placed runs within {:.1e} of the one-host runs.\n",
         ms(m.same_host_round_median),
         ms(m.across_round_median),
+        ms(m.same_host_to_error_seconds),
+        ms(m.across_to_error_seconds),
         ms(m.same_host_seconds),
         ms(m.across_seconds),
         m.across_ratio,

@@ -142,7 +142,7 @@ fn start_run(session: &zenoh::Session, host: &str, runs: &Runs, plan: RunPlan) -
         match spawn_nodes(&run, &plan) {
             Ok(children) => Ok((bridge, children)),
             Err(e) => {
-                end_run(&run, bridge, Vec::new());
+                end_run(&run, bridge, Vec::new(), false);
                 Err(e)
             }
         }
@@ -167,7 +167,7 @@ fn start_run(session: &zenoh::Session, host: &str, runs: &Runs, plan: RunPlan) -
         .name(format!("run-{run}"))
         .spawn(move || {
             let _entered = span.enter();
-            end_run(&run, bridge, children);
+            end_run(&run, bridge, children, true);
             runs.lock()
                 .unwrap_or_else(|p| p.into_inner())
                 .remove(run.as_str());
@@ -181,6 +181,10 @@ fn spawn_nodes(run: &RunId, plan: &RunPlan) -> Result<Vec<(String, Child)>> {
     let mut children = Vec::new();
     for r in &plan.subsystems {
         let name = r.subsystem.to_string();
+        if plan.by_hand.contains(&r.subsystem) {
+            info!(run = %run, subsystem = %name, "waiting for the node started by hand: launch node --run {run} --subsystem {name}");
+            continue;
+        }
         let mut c = node_command(&program, run, &name, &plan.rust_log, 0);
         match c.stdin(Stdio::null()).spawn() {
             Ok(child) => {
@@ -198,9 +202,17 @@ fn spawn_nodes(run: &RunId, plan: &RunPlan) -> Result<Vec<(String, Child)>> {
 
 /// Waits for the run to end on this host (every node gone, or the coordinator's side),
 /// stops what is left and removes the run's files.
-fn end_run(run: &RunId, bridge: Bridge, mut children: Vec<(String, Child)>) {
-    if !children.is_empty() {
-        while !bridge.wait_end(Duration::from_secs(3600)) {}
+fn end_run(run: &RunId, bridge: Bridge, mut children: Vec<(String, Child)>, wait: bool) {
+    let mut told_at = None;
+    while wait && !bridge.wait_end(Duration::from_secs(1)) {
+        // A node to be started by hand that never came keeps the relay open.
+        if bridge.told_to_end() {
+            let at = *told_at.get_or_insert_with(Instant::now);
+            if at.elapsed() > NODE_GRACE {
+                info!(run = %run, "the run ended; no node left to wait for");
+                break;
+            }
+        }
     }
     stop_children(&mut children);
     if let Err(e) = bridge.stop() {

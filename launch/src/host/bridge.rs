@@ -53,6 +53,8 @@ pub struct Sides {
 pub struct Bridge {
     inbound: Sender<Inbound>,
     stop: Arc<AtomicBool>,
+    /// Set once every relayed node was told to stop (the run ended on the other side).
+    told: Arc<AtomicBool>,
     lost: Arc<Mutex<Vec<String>>>,
     threads: Vec<JoinHandle<Result<()>>>,
     ended: Receiver<()>,
@@ -156,11 +158,12 @@ impl Bridge {
         let lost = Arc::new(Mutex::new(Vec::new()));
         let stopped = Stopped::default();
         let stop_flag = Arc::new(AtomicBool::new(false));
+        let told = Arc::new(AtomicBool::new(false));
         let span = tracing::Span::current();
         let in_thread = {
             let (run, sides, span, lost) = (run.clone(), sides.clone(), span.clone(), lost.clone());
             let stopped = stopped.clone();
-            let flag = stop_flag.clone();
+            let (flag, told) = (stop_flag.clone(), told.clone());
             std::thread::Builder::new()
                 .name("relay-in".into())
                 .spawn(move || {
@@ -170,6 +173,7 @@ impl Bridge {
                         lost,
                         stopped,
                         stop: flag,
+                        told,
                     };
                     let result = send_half(&run, side, &sides, deadline, rx, halves);
                     if let Err(e) = &result {
@@ -200,6 +204,7 @@ impl Bridge {
         let bridge = Self {
             inbound: tx,
             stop: stop_flag,
+            told,
             lost,
             threads: vec![in_thread, out_thread],
             ended,
@@ -234,6 +239,13 @@ impl Bridge {
             self.ended.recv_timeout(timeout),
             Err(mpsc::RecvTimeoutError::Timeout)
         )
+    }
+
+    /// Whether every relayed node was told to stop (by the coordinator's side, or because
+    /// it dropped off): a node that never came (one to be started by hand) leaves the
+    /// relay open, so its owner ends it after a grace period.
+    pub fn told_to_end(&self) -> bool {
+        self.told.load(Ordering::Relaxed)
     }
 
     /// Stops both halves and waits for them; the first error of either.
@@ -293,6 +305,7 @@ fn send_half(
             .push(format!("{s} on host {}: {why}", host_of(sides, s)));
     };
     let mut ended = false;
+    let mut told = Vec::new();
     while let Ok(msg) = inbound.recv() {
         match msg {
             Inbound::Frame(s, frame) => match relay.deliver(s, halves.stopped.note(s, frame))? {
@@ -307,6 +320,12 @@ fn send_half(
                 }
                 Delivered::Ended(reason) => {
                     info!(subsystem = %s, reason, "run ended; node told to stop");
+                    if !told.contains(&s) {
+                        told.push(s);
+                    }
+                    if told.len() == relay.subsystems().len() {
+                        halves.told.store(true, Ordering::Relaxed);
+                    }
                 }
             },
             Inbound::HostLost(host) => {
@@ -331,6 +350,7 @@ fn send_half(
                         },
                     )?;
                 }
+                halves.told.store(true, Ordering::Relaxed);
             }
             Inbound::CoordinatorLost => {}
             Inbound::Stop => break,
@@ -375,6 +395,8 @@ struct Halves {
     stopped: Stopped,
     /// Set when the owner stops the bridge.
     stop: Arc<AtomicBool>,
+    /// Set once every relayed node was told to stop.
+    told: Arc<AtomicBool>,
 }
 
 /// How long one attempt to open the services lasts before the stop flag is looked at.

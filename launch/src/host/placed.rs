@@ -28,6 +28,10 @@ pub struct PlaceArgs {
     /// agent is on the network that --connect reaches. Everything else runs here.
     #[arg(long = "place", value_name = "SUBSYSTEM=HOST")]
     pub place: Vec<String>,
+    /// Do not start SUBSYSTEM's node (placed with --place) on its host: start it there by
+    /// hand, `launch node --run RUN --subsystem SUBSYSTEM` (launch prints the run id).
+    #[arg(long = "by-hand", value_name = "SUBSYSTEM")]
+    pub by_hand: Vec<String>,
     /// The name of this host in the run's logs and plans.
     #[arg(long, value_name = "NAME", default_value = "coordinator")]
     pub host_name: String,
@@ -40,6 +44,8 @@ pub struct PlaceArgs {
 pub struct Placement {
     /// Subsystems placed on other hosts, with their host, in the order given.
     pub remote: Vec<(SubsystemId, String)>,
+    /// Those of them started by hand.
+    pub by_hand: Vec<SubsystemId>,
 }
 
 impl PlaceArgs {
@@ -72,6 +78,16 @@ impl PlaceArgs {
             }
             remote.push((subsystem, host.to_owned()));
         }
+        let mut by_hand = Vec::new();
+        for s in &self.by_hand {
+            let subsystem: SubsystemId = s
+                .parse()
+                .with_context(|| format!("--by-hand {s}: not a subsystem name"))?;
+            if !remote.iter().any(|(x, _)| *x == subsystem) {
+                bail!("--by-hand {s}: place it on another host with --place {s}=HOST");
+            }
+            by_hand.push(subsystem);
+        }
         net::check_host_name(&self.host_name).context("--host-name")?;
         if !remote.is_empty() && self.net.connect.is_empty() {
             bail!("--place needs --connect ENDPOINT: the zenoh endpoint of a host agent (launch host)");
@@ -79,7 +95,7 @@ impl PlaceArgs {
         if remote.is_empty() && !self.net.connect.is_empty() {
             bail!("--connect is for runs placed on other hosts: give --place SUBSYSTEM=HOST");
         }
-        Ok(Placement { remote })
+        Ok(Placement { remote, by_hand })
     }
 }
 
@@ -158,6 +174,7 @@ impl Placed {
                     .map(|(r, _)| *r)
                     .collect(),
                 rust_log: rust_log.to_owned(),
+                by_hand: placement.by_hand.clone(),
             };
             if let Err(e) = plan::offer(&session, host, &plan) {
                 let _ = bridge.stop();
@@ -166,6 +183,17 @@ impl Placed {
                 return Err(e);
             }
             info!(run = %run, host, "host took its subsystems");
+        }
+        for s in &placement.by_hand {
+            let host = &placement
+                .remote
+                .iter()
+                .find(|(x, _)| x == s)
+                .expect("checked")
+                .1;
+            eprintln!(
+                "launch: start {s} on host {host} by hand: launch node --run {run} --subsystem {s}"
+            );
         }
         Ok(Some(Self {
             lost: bridge.losses(),

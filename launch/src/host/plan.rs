@@ -27,6 +27,8 @@ pub struct RunPlan {
     pub coordinator_host: String,
     /// The subsystems placed on the addressed host.
     pub subsystems: Vec<Relayed>,
+    /// Those of them whose node the user starts by hand there (the agent only relays).
+    pub by_hand: Vec<protocol::SubsystemId>,
     /// The log filter of the nodes.
     pub rust_log: String,
 }
