@@ -215,7 +215,7 @@ pub fn run(args: RunArgs, quiet: bool) -> Result<ExitCode> {
 
     let rust_log = child_log(quiet);
     let mut placed =
-        crate::host::Placed::start(&args.placement, &placement, &run, &problem, &rust_log)?;
+        crate::host::Placed::start(&args.placement, &placement, &run, &problem, &rust_log, None)?;
     let mut c = coordinator_program.command();
     // Every coordination setting in one JSON argument: no flag mapping to keep in step
     // with the methods.

@@ -36,7 +36,9 @@ pub enum PlantKind {
 
 /// User header of the plant's sample services.
 #[repr(C)]
-#[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
 pub struct PlantHeader {
     /// [`PROTOCOL_VERSION`] of the sender.
     pub protocol_version: u32,

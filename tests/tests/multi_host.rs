@@ -608,3 +608,40 @@ fn a_node_started_by_hand_on_host_b_joins_the_run() {
     assert!(result(&out)["converged"].as_bool().unwrap_or(false));
     ended_everywhere(&mut f, &hosts, agent_b);
 }
+
+#[test]
+fn closed_loop_with_arm_2_on_host_b_equals_the_centralised_loop() {
+    let Some((hosts, mut f, b, agent_b)) = hosts_a_b(&[]) else {
+        return;
+    };
+    let out = f.temp_dir("mpc");
+    let mut c = hosts.command("a", bin("launch"));
+    c.args(["mpc", "--steps", "4", "--quiet", "--out"])
+        .arg(&out)
+        .args(["--place", "arm-2=b", "--connect", &b, "--host-name", "a"]);
+    let i = f.spawn("launch-mpc", c);
+    let status = f.proc(i).wait_timeout(RUN);
+    let output = f.proc(i).output();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the loop failed:\n{output}"
+    );
+    let r = util::mpc::report(&out);
+    let steps = r["steps"].as_array().expect("steps");
+    assert_eq!(steps.len(), 4);
+    for (k, s) in steps.iter().enumerate() {
+        assert_eq!(s["status"], "converged", "step {k}: {s}");
+    }
+    let hier = util::mpc::applied(&r["steps"]);
+    let central = util::mpc::applied(&r["centralized_steps"]);
+    let difference = util::mpc::largest_difference(&hier, &central);
+    assert!(difference <= 1e-9, "applied torques differ by {difference}");
+    let (j, jc) = (
+        r["closed_loop_cost"].as_f64().expect("J_cl"),
+        r["centralized_closed_loop_cost"].as_f64().expect("J_cl"),
+    );
+    assert!((j - jc).abs() <= 1e-9 * jc, "J_cl {j} against {jc}");
+    let agent_log = f.proc(agent_b).output();
+    assert!(agent_log.contains("subsystem=arm-2"), "{agent_log}");
+    ended_everywhere(&mut f, &hosts, agent_b);
+}

@@ -86,45 +86,7 @@ impl Bridge {
             ),
             RelaySide::ForCoordinator => (Direction::ToNode, Direction::ToCoordinator, None),
         };
-        let mut subscribers = Vec::new();
-        for r in &sides.relayed {
-            let tx = tx.clone();
-            let (s, key) = (r.subsystem, net::frames_key(run, incoming, r.subsystem));
-            let sub =
-                session.declare_subscriber(&key).callback(
-                    move |sample: Sample| match Frame::decode(&sample.payload().to_bytes()) {
-                        Ok(frame) => drop(tx.send(Inbound::Frame(s, frame))),
-                        Err(e) => warn!(key = %sample.key_expr(), error = %e, "frame refused"),
-                    },
-                );
-            subscribers.push(declare(sub)?);
-        }
-        let tx_live = tx.clone();
-        let watched = match side {
-            RelaySide::ForNodes => net::host_token("*"),
-            RelaySide::ForCoordinator => net::coordinator_token(run),
-        };
-        let live = session
-            .liveliness()
-            .declare_subscriber(&watched)
-            // The tokens there are already, then their ends.
-            .history(true)
-            .callback(move |sample: Sample| {
-                if sample.kind() != SampleKind::Delete {
-                    return;
-                }
-                let key = sample.key_expr().as_str().to_owned();
-                let news = match side {
-                    RelaySide::ForNodes => key
-                        .strip_prefix(&net::host_token(""))
-                        .map(|h| Inbound::HostLost(h.to_owned())),
-                    RelaySide::ForCoordinator => Some(Inbound::CoordinatorLost),
-                };
-                if let Some(news) = news {
-                    let _ = tx_live.send(news);
-                }
-            });
-        subscribers.push(declare(live)?);
+        let subscribers = subscribe(session, run, side, &sides, incoming, &tx)?;
 
         // The services one half needs before the other may start: on the nodes' host
         // the sending half creates them (the nodes open them); on the coordinator's host
@@ -263,6 +225,60 @@ impl Bridge {
         }
         first
     }
+}
+
+/// The zenoh subscriptions of one side: the frames coming in for each relayed subsystem,
+/// and the liveliness news that matters there (a host agent gone, on the coordinator's
+/// host; the coordinator's side gone, on a nodes' host), all into `tx`.
+fn subscribe(
+    session: &zenoh::Session,
+    run: &RunId,
+    side: RelaySide,
+    sides: &Sides,
+    incoming: Direction,
+    tx: &Sender<Inbound>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>> {
+    let mut subscribers = Vec::new();
+    for r in &sides.relayed {
+        let tx = tx.clone();
+        let (s, key) = (r.subsystem, net::frames_key(run, incoming, r.subsystem));
+        let sub = session
+            .declare_subscriber(&key)
+            .callback(
+                move |sample: Sample| match Frame::decode(&sample.payload().to_bytes()) {
+                    Ok(frame) => drop(tx.send(Inbound::Frame(s, frame))),
+                    Err(e) => warn!(key = %sample.key_expr(), error = %e, "frame refused"),
+                },
+            );
+        subscribers.push(declare(sub)?);
+    }
+    let tx_live = tx.clone();
+    let watched = match side {
+        RelaySide::ForNodes => net::host_token("*"),
+        RelaySide::ForCoordinator => net::coordinator_token(run),
+    };
+    let live = session
+        .liveliness()
+        .declare_subscriber(&watched)
+        // The tokens there are already, then their ends.
+        .history(true)
+        .callback(move |sample: Sample| {
+            if sample.kind() != SampleKind::Delete {
+                return;
+            }
+            let key = sample.key_expr().as_str().to_owned();
+            let news = match side {
+                RelaySide::ForNodes => key
+                    .strip_prefix(&net::host_token(""))
+                    .map(|h| Inbound::HostLost(h.to_owned())),
+                RelaySide::ForCoordinator => Some(Inbound::CoordinatorLost),
+            };
+            if let Some(news) = news {
+                let _ = tx_live.send(news);
+            }
+        });
+    subscribers.push(declare(live)?);
+    Ok(subscribers)
 }
 
 impl Drop for Bridge {

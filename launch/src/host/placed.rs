@@ -116,13 +116,15 @@ pub struct Placed {
 
 impl Placed {
     /// Joins the network, starts the relay of the remote subsystems and offers each host
-    /// its subsystems. `None` without remote subsystems.
+    /// its subsystems; `plan_len` (a closed loop: an arm's plan) relays the plant's
+    /// services of each too. `None` without remote subsystems.
     pub fn start(
         args: &PlaceArgs,
         placement: &Placement,
         run: &RunId,
         problem: &Problem,
         rust_log: &str,
+        plan_len: Option<usize>,
     ) -> Result<Option<Self>> {
         if placement.remote.is_empty() {
             return Ok(None);
@@ -144,6 +146,10 @@ impl Placed {
                     subsystem: *s,
                     request_len: spec.prediction.payload_len().unwrap_or(1),
                     response_len: spec.response.payload_len().unwrap_or(1),
+                    plan_len: plan_len.map(|n| match s {
+                        SubsystemId::Arm(_) => n,
+                        SubsystemId::Object => 0,
+                    }),
                 }
             })
             .collect();

@@ -87,6 +87,8 @@ pub struct MpcArgs {
     pub reliability: crate::processes::ReliabilityArgs,
     #[command(flatten)]
     pub guard: crate::guard::GuardArgs,
+    #[command(flatten)]
+    pub placement: crate::host::PlaceArgs,
     /// Output folder for mpc.json, mpc.csv and the figures.
     #[arg(long, default_value = "out/mpc")]
     pub out: PathBuf,
@@ -98,6 +100,8 @@ struct Plan {
     scenario: Scenario,
     loop_options: ClosedLoopOptions,
     coordination: CoordinationOptions,
+    /// Where the nodes run (`--place`); the plant stays with the coordinator.
+    placement: crate::host::placed::Placement,
 }
 
 impl MpcArgs {
@@ -128,10 +132,23 @@ impl MpcArgs {
         }
         let coordination = self.coordination.options();
         coordination.validate()?;
+        let problem = subsystem_node::model::Problem::new(&scenario);
+        let placement = self.placement.placement(&problem)?;
+        if !placement.remote.is_empty() {
+            if self.transport == MpcTransport::InProcess {
+                anyhow::bail!(
+                    "--place: runs nodes as processes on other hosts; drop --transport in-process"
+                );
+            }
+            if self.reliability.restart > 0 {
+                anyhow::bail!("--restart respawns nodes of this host only: drop it, or --place");
+            }
+        }
         Ok(Plan {
             scenario,
             loop_options,
             coordination,
+            placement,
         })
     }
 }

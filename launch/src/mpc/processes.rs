@@ -47,6 +47,7 @@ pub(super) fn run(
         .map(|i| format!("arm-{i}"))
         .collect();
     names.push("object".into());
+    names.retain(|n| !plan.placement.is_remote(n));
     let rust_log = child_log(quiet);
     let loop_path = args.out.join("loop.json");
     let plant_path = args.out.join("plant.json");
@@ -86,6 +87,14 @@ pub(super) fn run(
         .arg(&plant_path)
         .env("ARMADA_RUN", run.as_str())
         .env("RUST_LOG", &rust_log);
+    let mut placed = crate::host::Placed::start(
+        &args.placement,
+        &plan.placement,
+        &run,
+        &problem,
+        &rust_log,
+        Some(2 * problem.intervals),
+    )?;
     let ended = run_processes(
         &run,
         c,
@@ -94,12 +103,15 @@ pub(super) fn run(
         &rust_log,
         args.reliability.restart,
         vec![("plant".into(), p)],
-        &mut || {},
+        &mut || placed.iter_mut().for_each(crate::host::Placed::stop),
     )?;
     let failed = match ended.check() {
         Ok(Err(interrupted)) => return Ok(Err(interrupted)),
         Ok(Ok(_)) => None,
-        Err(e) => Some(format!("{e:#}")),
+        Err(e) => Some(match placed.as_ref().map(|p| p.losses()) {
+            Some(lost) if !lost.is_empty() => format!("lost: {}: {e:#}", lost.join("; ")),
+            _ => format!("{e:#}"),
+        }),
     };
     // What the processes recorded: also after a failure, up to the step that failed.
     let record: LoopRecord = match read(&loop_path) {

@@ -38,8 +38,9 @@ use super::ports::{create_rx, create_tx, make_node, rx_ports, tx_ports, Rx, Tx};
 use super::wait::{Wait, Waiter, Wake, Watched};
 use super::{Svc, COORDINATOR_NODE_NAME};
 use crate::coordinator_to_node::{ControlToNode, PredictionHeader};
-use crate::naming::{service_name, Channel, RunId, SubsystemId};
+use crate::naming::{plant_service_name, service_name, Channel, PlantChannel, RunId, SubsystemId};
 use crate::node_to_coordinator::{ControlToCoordinator, ResponseHeader};
+use crate::plant::{measurement_len, PlantHeader};
 use crate::{control, LinkError, ProtocolError, Shutdown, WireError};
 
 /// Name of the iceoryx2 node through which a relay on the coordinator's host receives.
@@ -67,6 +68,9 @@ pub struct Relayed {
     pub request_len: usize,
     /// Largest response payload.
     pub response_len: usize,
+    /// In a closed loop, an arm's plan length (`2N` torques; 0 for the object): the
+    /// plant's services of the subsystem are relayed too. `None` in an open-loop run.
+    pub plan_len: Option<usize>,
 }
 
 /// One message of a subsystem's services as it crosses between hosts.
@@ -83,6 +87,20 @@ pub enum Frame {
     Response {
         /// The response header.
         header: ResponseHeader,
+        /// The payload.
+        data: Vec<f64>,
+    },
+    /// The plant's measurement for the node (closed loop), header and payload unchanged.
+    Measurement {
+        /// The plant header.
+        header: PlantHeader,
+        /// The payload.
+        data: Vec<f64>,
+    },
+    /// An arm's plan for the plant (closed loop), header and payload unchanged.
+    Plan {
+        /// The plant header.
+        header: PlantHeader,
         /// The payload.
         data: Vec<f64>,
     },
@@ -142,6 +160,9 @@ impl HotRx {
 struct InPorts {
     hot: HotTx,
     control: Tx<u8, ()>,
+    /// Closed loop: the measurements to the node (nodes' host), an arm's plans to the
+    /// plant (coordinator's host).
+    plant: Option<Tx<f64, PlantHeader>>,
     /// On the coordinator's host, the stand-in node of the subsystem (dropped last).
     _stand_in: Option<Node<Svc>>,
 }
@@ -195,9 +216,19 @@ impl RelayIn {
                         &service_name(run, Channel::ControlToNode, s),
                         CONTROL_TO_NODE_MAX_BYTES,
                     )?;
+                    // As the plant creates it, for the node to open after `Setup`.
+                    let plant = match r.plan_len {
+                        Some(_) => Some(create_tx(
+                            &node,
+                            &plant_service_name(run, PlantChannel::Measurement, Some(*s)),
+                            measurement_len(*s),
+                        )?),
+                        None => None,
+                    };
                     ports.push(Some(InPorts {
                         hot: HotTx::Requests(hot),
                         control,
+                        plant,
                         _stand_in: None,
                     }));
                 }
@@ -242,9 +273,22 @@ impl RelayIn {
             &opener.event(&name)?,
             CONTROL_TO_COORDINATOR_MAX_BYTES,
         )?;
+        let plant = match (r.plan_len, s) {
+            (Some(len), SubsystemId::Arm(_)) => {
+                let name = plant_service_name(run, PlantChannel::Plan, Some(*s));
+                Some(tx_ports(
+                    &name,
+                    &opener.pubsub(&name)?,
+                    &opener.event(&name)?,
+                    len.max(1),
+                )?)
+            }
+            _ => None,
+        };
         Ok(InPorts {
             hot: HotTx::Responses(hot),
             control,
+            plant,
             _stand_in: Some(node),
         })
     }
@@ -275,8 +319,19 @@ impl RelayIn {
             }
             .into()
         };
+        let plant = |what: &str| {
+            p.plant
+                .as_ref()
+                .ok_or_else(|| wrong(&format!("{what} in an open-loop run")))
+        };
         match (&p.hot, frame) {
             (HotTx::Requests(tx), Frame::Request { header, data }) => tx.send(header, &data)?,
+            (HotTx::Requests(_), Frame::Measurement { header, data }) => {
+                plant("a measurement")?.send(header, &data)?
+            }
+            (HotTx::Responses(_), Frame::Plan { header, data }) => {
+                plant("a plan")?.send(header, &data)?
+            }
             (HotTx::Requests(tx), Frame::ToNode(bytes)) => {
                 p.control.send((), &bytes)?;
                 // A node waits on its requests' event alone.
@@ -328,6 +383,8 @@ fn frame_kind(frame: &Frame) -> &'static str {
     match frame {
         Frame::Request { .. } => "a request",
         Frame::Response { .. } => "a response",
+        Frame::Measurement { .. } => "a measurement",
+        Frame::Plan { .. } => "a plan",
         Frame::ToNode(_) => "a control message to a node",
         Frame::ToCoordinator(_) => "a control message to the coordinator",
         Frame::Lost { .. } => "a loss report",
@@ -341,6 +398,9 @@ struct OutPorts {
     subsystem: SubsystemId,
     hot: HotRx,
     control: Rx<u8, ()>,
+    /// Closed loop: the plant's measurements (coordinator's host), an arm's plans
+    /// (nodes' host).
+    plant: Option<Rx<f64, PlantHeader>>,
 }
 
 /// How the run stands after [`RelayOut::relay`].
@@ -396,6 +456,13 @@ impl RelayOut {
                         &node,
                         &service_name(run, Channel::NodeToCoordinator, s),
                     )?),
+                    plant: match (r.plan_len, s) {
+                        (Some(_), SubsystemId::Arm(_)) => Some(create_rx(
+                            &node,
+                            &plant_service_name(run, PlantChannel::Plan, Some(*s)),
+                        )?),
+                        _ => None,
+                    },
                     control: create_rx(
                         &node,
                         &service_name(run, Channel::ControlToCoordinator, s),
@@ -420,6 +487,18 @@ impl RelayOut {
                             &opener.pubsub(&control_name)?,
                             &opener.event(&control_name)?,
                         )?,
+                        plant: match r.plan_len {
+                            Some(_) => {
+                                let name =
+                                    plant_service_name(run, PlantChannel::Measurement, Some(*s));
+                                Some(rx_ports(
+                                    &name,
+                                    &opener.pubsub(&name)?,
+                                    &opener.event(&name)?,
+                                )?)
+                            }
+                            None => None,
+                        },
                     }
                 }
             });
@@ -447,11 +526,14 @@ impl RelayOut {
             .ports
             .iter()
             .flat_map(|p| {
+                let plant = p.plant.as_ref().map(|rx| (&rx.listener, rx.name.as_str()));
                 [
-                    p.hot.listener(),
-                    (&p.control.listener, p.control.name.as_str()),
+                    Some(p.hot.listener()),
+                    Some((&p.control.listener, p.control.name.as_str())),
+                    plant,
                 ]
             })
+            .flatten()
             .collect();
         let waiter = Waiter {
             node: &self.node,
@@ -543,6 +625,21 @@ impl Wait for RelayWait<'_, '_> {
             let s = p.subsystem;
             let each = &mut *self.each;
             let mut sent = false;
+            // The plant's samples first: a measurement precedes the step's request.
+            if let Some(rx) = &p.plant {
+                let side = self.side;
+                rx.drain(|m| {
+                    sent = true;
+                    let (header, data) = (*m.user_header(), m.payload().to_vec());
+                    each(
+                        s,
+                        match side {
+                            RelaySide::ForNodes => Frame::Measurement { header, data },
+                            RelaySide::ForCoordinator => Frame::Plan { header, data },
+                        },
+                    );
+                })?;
+            }
             match &p.hot {
                 HotRx::Requests(rx) => rx.drain(|m| {
                     sent = true;
