@@ -165,7 +165,6 @@ impl Placed {
             Instant::now() + OPEN_DEADLINE,
         )?;
         let mut hosts: Vec<&str> = placement.remote.iter().map(|(_, h)| h.as_str()).collect();
-        hosts.dedup();
         hosts.sort_unstable();
         hosts.dedup();
         for host in hosts {
