@@ -324,17 +324,25 @@ fn send_half(
     let mut told = Vec::new();
     while let Ok(msg) = inbound.recv() {
         match msg {
-            Inbound::Frame(s, frame) => match relay.deliver(s, halves.stopped.note(s, frame))? {
-                Delivered::Passed | Delivered::Dropped => {}
-                Delivered::Lost(reason) if halves.stopped.contains(s) => {
+            Inbound::Frame(s, frame) => match relay.deliver(s, halves.stopped.note(s, frame)) {
+                // A frame that does not belong here (another sender on the key): dropped.
+                Err(ProtocolError::Link(e @ LinkError::Relay { .. })) => {
+                    warn!(error = %e, "frame dropped");
+                }
+                Err(ProtocolError::Wire(e)) => {
+                    warn!(subsystem = %s, error = %e, "undecodable control message dropped");
+                }
+                Err(e) => return Err(e.into()),
+                Ok(Delivered::Passed | Delivered::Dropped) => {}
+                Ok(Delivered::Lost(reason)) if halves.stopped.contains(s) => {
                     debug!(subsystem = %s, reason, "relayed node exited after the run's Shutdown");
                 }
-                Delivered::Lost(reason) => {
+                Ok(Delivered::Lost(reason)) => {
                     let host = host_of(sides, s);
                     warn!(subsystem = %s, host, reason, "relayed subsystem lost");
                     record(s, &reason);
                 }
-                Delivered::Ended(reason) => {
+                Ok(Delivered::Ended(reason)) => {
                     info!(subsystem = %s, reason, "run ended; node told to stop");
                     if !told.contains(&s) {
                         told.push(s);
