@@ -243,7 +243,7 @@ fn hosts_share_nothing_but_the_network() {
     }
     let on_a = runs_seen(&hosts, "a");
     assert!(
-        on_a.contains("1 live run(s)") || on_a.contains("1 run(s) younger"),
+        on_a.contains("; 1 live run(s)") || on_a.contains(" and 1 run(s) younger"),
         "host a does not see its run:\n{on_a}"
     );
     assert_eq!(
@@ -253,7 +253,7 @@ fn hosts_share_nothing_but_the_network() {
     );
     let on_b = runs_seen(&hosts, "b");
     assert!(
-        on_b.contains("0 live run(s) and 0 run(s) younger"),
+        on_b.contains("; 0 live run(s) and 0 run(s) younger"),
         "host b sees host a's run:\n{on_b}"
     );
     let status = f.proc(i).wait_timeout(RUN);

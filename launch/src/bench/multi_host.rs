@@ -17,6 +17,8 @@ use serde_json::Value;
 
 /// Alternating runs of each placement.
 const RUNS: usize = 5;
+/// How long one run may take before the bench gives up on it.
+const RUN_TIMEOUT: Duration = Duration::from_secs(120);
 /// The bench's hosts (`scripts/hosts.sh` prefix).
 fn prefix() -> String {
     format!("bench{}", std::process::id())
@@ -221,14 +223,30 @@ fn measure(hosts: &Hosts, endpoint: &str, out: &Path, say: &dyn Fn(&str)) -> Res
 fn run_in(hosts: &Hosts, out: &Path, case: &str, args: &[&str]) -> Result<Value> {
     let exe = std::env::current_exe().context("finding the launch executable")?;
     let dir = std::path::absolute(out.join(case)).context("output folder")?;
-    let status = hosts
+    let mut child = hosts
         .exec("a")
         .arg(exe)
         .args(["run", "dual-arm", "--quiet", "--progress", "never", "--out"])
         .arg(&dir)
         .args(args)
-        .status()
+        .spawn()
         .with_context(|| format!("running launch run {}", args.join(" ")))?;
+    let deadline = std::time::Instant::now() + RUN_TIMEOUT;
+    let status = loop {
+        if let Some(status) = child.try_wait().context("waiting for launch run")? {
+            break status;
+        }
+        if std::time::Instant::now() >= deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            bail!(
+                "launch run dual-arm {} did not end within {RUN_TIMEOUT:?}",
+                args.join(" ")
+            );
+        }
+        // A bounded poll of a child that takes a fraction of a second.
+        std::thread::sleep(Duration::from_millis(20));
+    };
     if !matches!(status.code(), Some(0) | Some(3)) {
         bail!(
             "launch run dual-arm {} failed on host a: {status}",

@@ -281,4 +281,10 @@ fn stop_all(runs: &Runs) {
     while !runs.lock().unwrap_or_else(|p| p.into_inner()).is_empty() && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(50));
     }
+    // Runs that did not end in time: their files go with the agent.
+    for run in runs.lock().unwrap_or_else(|p| p.into_inner()).keys() {
+        if let Ok(run) = RunId::new(run) {
+            let _ = remove_run_leftovers(&run);
+        }
+    }
 }

@@ -95,14 +95,15 @@ impl Bridge {
         let (first_tx, first_rx) = mpsc::channel();
         let (ready_tx, ready_rx) = mpsc::channel();
         let (in_order, out_order) = match side {
+            // The starter answers the offer once both halves' services exist.
             RelaySide::ForCoordinator => (
                 Order {
                     wait: None,
-                    tell: vec![first_tx, ready_tx],
+                    tell: vec![first_tx],
                 },
                 Order {
                     wait: Some(first_rx),
-                    tell: Vec::new(),
+                    tell: vec![ready_tx],
                 },
             ),
             RelaySide::ForNodes => (
@@ -137,10 +138,14 @@ impl Bridge {
                         stop: flag,
                         told,
                     };
+                    let stop = halves.stop.clone();
                     let result = send_half(&run, side, &sides, deadline, rx, halves);
                     if let Err(e) = &result {
                         warn!(run = %run, error = %e, "relay stopped");
                     }
+                    // The receiving half ends too (and with it the bridge): a relay that
+                    // cannot deliver must not look alive.
+                    stop.store(true, Ordering::Relaxed);
                     result
                 })?
         };
@@ -326,7 +331,9 @@ fn send_half(
         match msg {
             Inbound::Frame(s, frame) => match relay.deliver(s, halves.stopped.note(s, frame)) {
                 // A frame that does not belong here (another sender on the key): dropped.
-                Err(ProtocolError::Link(e @ LinkError::Relay { .. })) => {
+                Err(ProtocolError::Link(
+                    e @ (LinkError::Relay { .. } | LinkError::PayloadTooLarge { .. }),
+                )) => {
                     warn!(error = %e, "frame dropped");
                 }
                 Err(ProtocolError::Wire(e)) => {

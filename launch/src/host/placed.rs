@@ -110,6 +110,7 @@ impl Placement {
 #[derive(Debug)]
 pub struct Placed {
     bridge: Option<Bridge>,
+    run: RunId,
     _session: zenoh::Session,
     lost: Arc<Mutex<Vec<String>>>,
 }
@@ -181,7 +182,14 @@ impl Placed {
                 rust_log: rust_log.to_owned(),
                 by_hand: placement.by_hand.clone(),
             };
-            if let Err(e) = plan::offer(&session, host, &plan) {
+            let offered = plan::offer(&session, host, &plan).and_then(|()| {
+                // A signal now (iceoryx2's handler is the only one yet) stops the run here.
+                if protocol::ipc::termination_requested() {
+                    anyhow::bail!("interrupted by a signal while offering the run to its hosts");
+                }
+                Ok(())
+            });
+            if let Err(e) = offered {
                 let _ = bridge.stop();
                 // The relay's nodes made the run's files; nothing else will remove them.
                 let _ = protocol::ipc::remove_run_leftovers(run);
@@ -203,6 +211,7 @@ impl Placed {
         Ok(Some(Self {
             lost: bridge.losses(),
             bridge: Some(bridge),
+            run: run.clone(),
             _session: session,
         }))
     }
@@ -219,5 +228,16 @@ impl Placed {
     /// What was lost on other hosts, one phrase each (`arm-2 on host b: ...`).
     pub fn losses(&self) -> Vec<String> {
         self.lost.lock().unwrap_or_else(|p| p.into_inner()).clone()
+    }
+}
+
+impl Drop for Placed {
+    /// A run that ended before `launch`'s own cleanup (an error on the way): the relay
+    /// stops and the run's files on this host go.
+    fn drop(&mut self) {
+        if self.bridge.is_some() {
+            self.stop();
+            let _ = protocol::ipc::remove_run_leftovers(&self.run);
+        }
     }
 }

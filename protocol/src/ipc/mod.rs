@@ -57,7 +57,7 @@ pub use coordinator::{
 pub use liveness::{count_live_nodes, live_nodes};
 pub use node::{NodeEvent, NodeLink, NodeOptions, ReceivedPrediction};
 pub use plant::{ArmPlan, NodePlantPorts, PlantClient, PlantEvent, PlantLink, PLANT_NODE_NAME};
-pub use ports::install_signal_handler;
+pub use ports::{install_signal_handler, termination_requested};
 pub use relay::{
     Delivered, Frame, RelayIn, RelayOut, RelaySide, RelayState, Relayed, RELAY_NODE_NAME,
 };

@@ -185,6 +185,11 @@ pub fn install_signal_handler() {
     let _ = SignalHandler::termination_requested();
 }
 
+/// Whether SIGINT or SIGTERM arrived since [`install_signal_handler`].
+pub fn termination_requested() -> bool {
+    SignalHandler::termination_requested()
+}
+
 /// `Err(Interrupted)` if a termination request is pending: iceoryx2 calls that a signal
 /// interrupted fail with an error of their own.
 pub(super) fn check_termination(node: &Node<Svc>) -> Result<(), LinkError> {

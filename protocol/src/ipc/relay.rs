@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use tracing::{debug, info};
 
-use super::liveness::Scan;
+use super::liveness::{scan_nodes, Scan};
 use super::opening::Opener;
 use super::ports::{create_rx, create_tx, make_node, rx_ports, tx_ports, Rx, Tx};
 use super::wait::{Wait, Waiter, Wake, Watched};
@@ -425,6 +425,12 @@ pub struct RelayOut {
     /// Nodes' host: the subsystems reported lost.
     lost: Vec<bool>,
     liveness: Duration,
+    /// When the host's processes were last listed: at least every `liveness`, also while
+    /// messages keep coming (a wait lists them only after a quiet `liveness`).
+    last_scan: Instant,
+    /// Coordinator's host: consecutive listings without a live coordinator (two end the
+    /// run: one may catch a node whose details are not written yet).
+    coordinator_missing: u32,
     // Dropped last.
     node: Node<Svc>,
 }
@@ -509,6 +515,8 @@ impl RelayOut {
             lost: vec![false; ports.len()],
             ports,
             liveness,
+            last_scan: Instant::now(),
+            coordinator_missing: 0,
             node,
         })
     }
@@ -547,11 +555,21 @@ impl RelayOut {
             ports: &self.ports,
             pids: &mut self.pids,
             lost: &mut self.lost,
+            coordinator_missing: &mut self.coordinator_missing,
             each,
             state: None,
             sent: false,
+            scanned: false,
         };
-        waiter.run(Instant::now() + timeout, &mut wait)
+        let state = waiter.run(Instant::now() + timeout, &mut wait)?;
+        if wait.scanned {
+            self.last_scan = Instant::now();
+        } else if state == RelayState::Open && self.last_scan.elapsed() >= self.liveness {
+            wait.check(&scan_nodes(self.node.config()));
+            self.last_scan = Instant::now();
+            return Ok(wait.state.unwrap_or(state));
+        }
+        Ok(state)
     }
 }
 
@@ -561,28 +579,38 @@ struct RelayWait<'a, 'f> {
     ports: &'a [OutPorts],
     pids: &'a mut [Option<u32>],
     lost: &'a mut [bool],
+    coordinator_missing: &'a mut u32,
     each: &'a mut (dyn FnMut(SubsystemId, Frame) + 'f),
     state: Option<RelayState>,
     sent: bool,
+    /// The wait listed the host's processes.
+    scanned: bool,
 }
 
 impl RelayWait<'_, '_> {
-    /// Nodes' host: reports each registered node whose process is gone.
+    /// What a listing of the host's processes means on this side.
+    fn check(&mut self, scan: &Scan) {
+        match self.side {
+            RelaySide::ForCoordinator => self.check_nodes(scan),
+            RelaySide::ForNodes => self.check_coordinator(scan),
+        }
+    }
+
+    /// Nodes' host: reports each node whose process is gone (the one it registered with;
+    /// before it registered, a dead node of its name and none alive).
     fn check_nodes(&mut self, scan: &Scan) {
         for (i, p) in self.ports.iter().enumerate() {
             let name = p.subsystem.to_string();
-            if self.lost[i] || self.pids[i].is_none() || !scan.is_gone(&name, self.pids[i]) {
+            if self.lost[i] || !scan.is_gone(&name, self.pids[i]) {
                 continue;
             }
             self.lost[i] = true;
-            let pid = self.pids[i].take().unwrap_or(0);
-            debug!(subsystem = %p.subsystem, pid, "relayed node process is gone");
-            (self.each)(
-                p.subsystem,
-                Frame::Lost {
-                    reason: format!("its node process (pid {pid}) is gone"),
-                },
-            );
+            let reason = match self.pids[i].take() {
+                Some(pid) => format!("its node process (pid {pid}) is gone"),
+                None => "its node process died before it registered".to_owned(),
+            };
+            debug!(subsystem = %p.subsystem, reason, "relayed node process is gone");
+            (self.each)(p.subsystem, Frame::Lost { reason });
             self.sent = true;
         }
         if self.lost.iter().all(|l| *l) {
@@ -593,6 +621,11 @@ impl RelayWait<'_, '_> {
     /// Coordinator's host: ends the run on every host once the coordinator is gone.
     fn check_coordinator(&mut self, scan: &Scan) {
         if scan.found_alive(COORDINATOR_NODE_NAME) {
+            *self.coordinator_missing = 0;
+            return;
+        }
+        *self.coordinator_missing += 1;
+        if *self.coordinator_missing < 2 {
             return;
         }
         for p in self.ports {
@@ -678,10 +711,8 @@ impl Wait for RelayWait<'_, '_> {
             return Ok(Some(RelayState::Interrupted));
         }
         if let Some(scan) = &wake.scan {
-            match self.side {
-                RelaySide::ForCoordinator => self.check_nodes(scan),
-                RelaySide::ForNodes => self.check_coordinator(scan),
-            }
+            self.scanned = true;
+            self.check(scan);
         }
         Ok(self.done())
     }
