@@ -26,6 +26,8 @@ Examples:
   launch bench --quick                    round cost and scaling (bench.json)
   launch scenario ring-4 > my.toml        a built-in scenario as TOML
   launch clean --dry-run                  what dead runs left in shared memory
+  launch host b --listen tcp/10.77.1.2:7447
+                                          this machine's agent for runs across hosts
   launch coordinator --run r1 dual-arm    one process of a run, by hand (debugging)
   launch node --run r1 --subsystem arm-1  one node of run r1, by hand (debugging)
   launch plant --run r1 --steps 20 --record out/plant.json

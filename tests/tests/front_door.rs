@@ -88,6 +88,7 @@ fn help_shows_an_example_for_every_subcommand() {
         "coordinator",
         "node",
         "plant",
+        "host",
     ] {
         assert!(
             commands.iter().any(|c| c == expected),
