@@ -149,9 +149,19 @@ fn launch_run(out: &Path, case: &str, args: &[&str]) -> Result<Value> {
         bail!("launch run {} failed: {status}", args.join(" "));
     }
     let path = dir.join("result.json");
+    read_json(&path)
+}
+
+/// The JSON file a run wrote.
+fn read_json(path: &Path) -> Result<Value> {
     let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
+}
+
+/// A number of a run's JSON, NaN where it is missing.
+fn number(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
 }
 
 fn column(r: &Value, key: &str) -> Vec<f64> {

@@ -12,6 +12,8 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use serde_json::Value;
 
+use super::number;
+
 /// The scenario of the section.
 const SCENARIO: &str = "dual-arm-push";
 
@@ -98,13 +100,7 @@ fn launch_mpc(out: &Path, case: &str, scenario: &str, args: &[&str]) -> Result<V
         bail!("launch mpc {scenario} {} failed: {status}", args.join(" "));
     }
     let path = dir.join("mpc.json");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
-}
-
-fn number(v: &Value) -> f64 {
-    v.as_f64().unwrap_or(f64::NAN)
+    super::read_json(&path)
 }
 
 /// `ring-16` with the push of `dual-arm-push`, as a scenario file in `out`.

@@ -15,6 +15,8 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use serde_json::Value;
 
+use super::number;
+
 /// Alternating runs of each placement.
 const RUNS: usize = 5;
 /// How long one run may take before the bench gives up on it.
@@ -254,13 +256,7 @@ fn run_in(hosts: &Hosts, out: &Path, case: &str, args: &[&str]) -> Result<Value>
         );
     }
     let path = dir.join("result.json");
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))
-}
-
-fn number(v: &Value) -> f64 {
-    v.as_f64().unwrap_or(f64::NAN)
+    super::read_json(&path)
 }
 
 /// The section in `bench.md`.
