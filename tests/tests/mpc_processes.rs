@@ -99,7 +99,7 @@ fn as_processes_the_loop_equals_the_centralised_loop() {
 fn a_node_killed_mid_loop_ends_it_naming_the_subsystem_and_the_step() {
     let mut fx = Fixture::new();
     let out = fx.temp_dir("mpc-node-killed");
-    // Step 0 takes about 90 rounds: arm-2 dies in a later step.
+    // Step 0 takes fewer than 100 rounds: arm-2 dies in a later step.
     let env = [("ARMADA_FAULT", "arm-2=crash-at-round:200")];
     let i = start(&mut fx, &["--steps", "10"], &out, &env);
     assert_eq!(finish(&mut fx, i), Some(1));

@@ -145,6 +145,7 @@ impl Run<'_> {
                 scale: &self.scale,
                 responses: &responses,
                 error_met: nsse_z <= tolerance && nsse_beta.unwrap_or(0.0) <= tolerance,
+                nsse: nsse_z.max(nsse_beta.unwrap_or(0.0)),
                 tolerance,
             };
             let update = match method.step(&at, rounds) {

@@ -67,6 +67,8 @@ pub(crate) struct Iterate<'a> {
     /// Whether `NSSE_z` and `NSSE_beta` already meet the tolerance (only the step test
     /// is left, and the error sits at its rounding floor).
     pub error_met: bool,
+    /// The larger of `NSSE_z` and `NSSE_beta`.
+    pub nsse: f64,
     /// The run's tolerance.
     pub tolerance: f64,
 }

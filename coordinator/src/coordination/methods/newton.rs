@@ -38,6 +38,28 @@ const GROWTH: f64 = 4.0;
 /// NSSE 0.5 instead of at a consistent point).
 const MODEL_GROWTH: f64 = 2.0;
 
+/// GMRES's relative tolerance where the error is far below the error test (both `NSSE`
+/// figures under the tolerance squared): the step is computed only for the step test. The
+/// part of it that GMRES leaves unresolved is at most `|P^-1| FLOOR_FORCING |e|`, with
+/// `|e|` already below the tolerance: below the tolerance for `|P^-1|` up to `1e4`.
+/// Measured on dual-arm, ring-3/4/8/10/16 (2026-12-25): the same iterations and torques
+/// bit for bit, 6-11% fewer rounds (that last iteration's GMRES 26 -> 15 products on
+/// dual-arm, 40 -> 20 on ring-16), and on every warm step of the closed loop.
+const FLOOR_FORCING: f64 = 1e-4;
+
+/// The forcing term of GMRES at `at`, whose error is `rho` times the stage's first:
+/// Eisenstat–Walker-like, the relative error itself (measured: the square root cost
+/// ring-4 two more outer iterations at the end), and no tighter than [`FLOOR_FORCING`]
+/// where only the step test is left.
+fn forcing_term(rho: f64, at: &Iterate<'_>) -> f64 {
+    let forcing = rho.clamp(1e-10, 0.1);
+    if at.error_met && at.nsse <= at.tolerance * at.tolerance {
+        forcing.max(FLOOR_FORCING)
+    } else {
+        forcing
+    }
+}
+
 /// The Krylov budget, the trust radius (kept across continuation stages) and the error
 /// of the stage's first iteration (the forcing term is relative to it).
 pub(crate) struct Newton {
@@ -80,9 +102,7 @@ impl Newton {
         rounds: &mut Rounds<'_>,
     ) -> Result<Step> {
         let rho = residual / *self.first_residual.get_or_insert(residual.max(1e-300));
-        // Eisenstat–Walker-like: the relative error itself (measured: the square root
-        // cost ring-4 two more outer iterations at the end).
-        let forcing = rho.clamp(1e-10, 0.1);
+        let forcing = forcing_term(rho, at);
         // The error test already met: what is left is the step test, and the error sits
         // at its rounding floor, where no step can lower it.
         let floor = at.error_met.then_some(at.tolerance);
@@ -178,5 +198,36 @@ impl Newton {
         } else if t < 1.0 {
             self.radius = (self.radius * 0.5).max(MIN_RADIUS);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at<'a>(error_met: bool, nsse: f64) -> Iterate<'a> {
+        Iterate {
+            iteration: 1,
+            w: &[],
+            e: &[],
+            scale: &[],
+            responses: &[],
+            error_met,
+            nsse,
+            tolerance: 1e-12,
+        }
+    }
+
+    #[test]
+    fn gmres_is_held_tight_until_only_the_step_test_is_left() {
+        // Far from the solution, and on the way down: the relative error, clamped.
+        assert_eq!(forcing_term(0.5, &at(false, 1e-2)), 0.1);
+        assert_eq!(forcing_term(3e-6, &at(false, 1e-9)), 3e-6);
+        assert_eq!(forcing_term(1e-14, &at(false, 1e-20)), 1e-10);
+        // The error test met, but not far below it: the step still matters.
+        assert_eq!(forcing_term(1e-14, &at(true, 5e-15)), 1e-10);
+        // Far below it: the step only has to show its size.
+        assert_eq!(forcing_term(1e-14, &at(true, 1e-25)), FLOOR_FORCING);
+        assert_eq!(forcing_term(1e-2, &at(true, 1e-25)), 1e-2);
     }
 }
