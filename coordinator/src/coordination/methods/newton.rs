@@ -38,23 +38,25 @@ const GROWTH: f64 = 4.0;
 /// NSSE 0.5 instead of at a consistent point).
 const MODEL_GROWTH: f64 = 2.0;
 
-/// GMRES's relative tolerance where the error is far below the error test (both `NSSE`
-/// figures under the tolerance squared): the step is computed only for the step test. The
-/// part of it that GMRES leaves unresolved is at most `|P^-1| FLOOR_FORCING |e|`, with
-/// `|e|` already below the tolerance: below the tolerance for `|P^-1|` up to `1e4`.
-/// Measured on dual-arm, ring-3/4/8/10/16 (2026-12-25): the same iterations and torques
-/// bit for bit, 6-11% fewer rounds (that last iteration's GMRES 26 -> 15 products on
-/// dual-arm, 40 -> 20 on ring-16), and on every warm step of the closed loop.
+/// The loosest relative tolerance of GMRES once the error test is met. Far below it
+/// (both `NSSE` figures under the tolerance squared) the step is computed only for the
+/// step test: the part of it that GMRES leaves unresolved is at most `|P^-1| 1e-4 |e|`,
+/// with `|e|` already below the tolerance, so below the tolerance for `|P^-1|` up to `1e4`.
 const FLOOR_FORCING: f64 = 1e-4;
 
 /// The forcing term of GMRES at `at`, whose error is `rho` times the stage's first:
 /// Eisenstat–Walker-like, the relative error itself (measured: the square root cost
-/// ring-4 two more outer iterations at the end), and no tighter than [`FLOOR_FORCING`]
-/// where only the step test is left.
+/// ring-4 two more outer iterations at the end). Once the error test is met, no tighter
+/// than what brings the next error to a hundredth of the tolerance (a linear residual of
+/// `eta |e|`, `|e|` about `sqrt(NSSE)`), and than [`FLOOR_FORCING`]. Measured in-process
+/// (2026-12-25) on dual-arm and ring-2/3/4/5/6/8/10/16/40/64: the same iterations and `J`
+/// (gaps to the centralised solve at most 3.2e-15), rounds 88 -> 77 on dual-arm,
+/// 188 -> 150 on ring-16, 160 -> 145 on ring-64; the closed loop's warm steps on
+/// dual-arm-push 43-59 rounds instead of 54-66, `J_cl` and the applied torques unchanged.
 fn forcing_term(rho: f64, at: &Iterate<'_>) -> f64 {
     let forcing = rho.clamp(1e-10, 0.1);
-    if at.error_met && at.nsse <= at.tolerance * at.tolerance {
-        forcing.max(FLOOR_FORCING)
+    if at.error_met {
+        forcing.max(FLOOR_FORCING.min(0.01 * at.tolerance / at.nsse.sqrt()))
     } else {
         forcing
     }
@@ -224,10 +226,18 @@ mod tests {
         assert_eq!(forcing_term(0.5, &at(false, 1e-2)), 0.1);
         assert_eq!(forcing_term(3e-6, &at(false, 1e-9)), 3e-6);
         assert_eq!(forcing_term(1e-14, &at(false, 1e-20)), 1e-10);
-        // The error test met, but not far below it: the step still matters.
-        assert_eq!(forcing_term(1e-14, &at(true, 5e-15)), 1e-10);
-        // Far below it: the step only has to show its size.
+        // The error test met: what brings the next error to a hundredth of the
+        // tolerance, never tighter than before.
+        let eta = forcing_term(1e-14, &at(true, 1e-14));
+        assert!((eta - 1e-7).abs() <= 1e-21, "{eta}");
+        assert_eq!(forcing_term(1e-6, &at(true, 1e-14)), 1e-6);
+        let eta = forcing_term(1e-14, &at(true, 1e-20));
+        assert!((eta - 1e-4).abs() <= 1e-18, "{eta}");
+        let eta = forcing_term(1e-14, &at(true, 1e-18));
+        assert!((eta - 1e-5).abs() <= 1e-19, "{eta}");
+        // Far below it the step only has to show its size.
         assert_eq!(forcing_term(1e-14, &at(true, 1e-25)), FLOOR_FORCING);
+        assert_eq!(forcing_term(1e-14, &at(true, 0.0)), FLOOR_FORCING);
         assert_eq!(forcing_term(1e-2, &at(true, 1e-25)), 1e-2);
     }
 }
