@@ -419,17 +419,28 @@ impl Ocp {
                 }
             }
             if let Some(j) = self.arm_jacobian.as_mut() {
-                let (p, z) = (dual.arm_positions(0), dual.input_sensitivity(0));
-                for l in 0..lanes {
-                    for (dst, src) in j.positions.column_mut(first + l).iter_mut().zip(p) {
-                        *dst = src.d[l];
-                    }
-                    for (dst, src) in j.input_sensitivity.column_mut(first + l).iter_mut().zip(z) {
-                        *dst = src.d[l];
-                    }
-                }
+                copy_lanes(dual.arm_positions(0), &mut j.positions, first, lanes);
+                copy_lanes(
+                    dual.input_sensitivity(0),
+                    &mut j.input_sensitivity,
+                    first,
+                    lanes,
+                );
             }
             first += lanes;
+        }
+    }
+}
+
+/// Lane `l < lanes` of every dual of `src` into column `first + l` of `dst` (`src.len()`
+/// rows), in one pass over `src`: a pass per lane over the 88-byte duals measured ~7% of a
+/// local solve.
+fn copy_lanes(src: &[HDual], dst: &mut DMatrix<f64>, first: usize, lanes: usize) {
+    let rows = src.len();
+    let cols = &mut dst.as_mut_slice()[first * rows..(first + lanes) * rows];
+    for (r, s) in src.iter().enumerate() {
+        for (l, d) in s.d[..lanes].iter().enumerate() {
+            cols[l * rows + r] = *d;
         }
     }
 }
