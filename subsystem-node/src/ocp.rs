@@ -38,7 +38,6 @@ pub struct Ocp {
     dual: Option<Box<Sweep<HDual>>>,
     /// The exogenous inputs the objective is evaluated with.
     pub exogenous: Exogenous,
-    dual_exogenous: [Vec<HDual>; 4],
     dual_tau: Vec<HDual>,
     tangent: Option<Box<Sweep<TDual>>>,
     tangent_inputs: [Vec<TDual>; 5],
@@ -94,11 +93,6 @@ fn to_tangent(value: &[f64], tangent: &[f64], dst: &mut Vec<TDual>) {
     }));
 }
 
-fn to_dual(src: &[f64], dst: &mut Vec<HDual>) {
-    dst.clear();
-    dst.extend(src.iter().map(|&v| HDual::cst(v)));
-}
-
 impl Ocp {
     /// The problem of `cluster`, with zero exogenous inputs.
     pub fn new(problem: &Problem, cluster: Cluster) -> Self {
@@ -106,7 +100,6 @@ impl Ocp {
             sweep: Sweep::new(problem, cluster),
             dual: None,
             exogenous: Exogenous::default(),
-            dual_exogenous: Default::default(),
             dual_tau: Vec::new(),
             tangent: None,
             tangent_inputs: Default::default(),
@@ -380,10 +373,6 @@ impl Ocp {
             .dual
             .get_or_insert_with(|| Box::new(Sweep::new(problem, cluster)));
         let e = &self.exogenous;
-        to_dual(&e.position, &mut self.dual_exogenous[0]);
-        to_dual(&e.force, &mut self.dual_exogenous[1]);
-        to_dual(&e.arm_price, &mut self.dual_exogenous[2]);
-        to_dual(&e.object_price, &mut self.dual_exogenous[3]);
         let seq = 2 * self.sweep.samples();
         if let Some(j) = self.arm_jacobian.as_mut() {
             for m in [&mut j.positions, &mut j.input_sensitivity] {
@@ -401,13 +390,13 @@ impl Ocp {
             for l in 0..lanes {
                 self.dual_tau[first + l].d[l] = 1.0;
             }
-            let [p, f, ap, op] = &self.dual_exogenous;
+            // The exogenous inputs enter as f64 constants (see `Lift`).
             let inputs = Inputs {
-                tau_ff: &self.dual_tau,
-                exo_position: p,
-                exo_force: f,
-                arm_price: ap,
-                object_price: op,
+                tau_ff: &self.dual_tau[..],
+                exo_position: &e.position[..],
+                exo_force: &e.force[..],
+                arm_price: &e.arm_price[..],
+                object_price: &e.object_price[..],
             };
             dual.forward(&inputs);
             dual.reverse(&inputs);

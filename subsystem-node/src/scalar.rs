@@ -111,6 +111,28 @@ impl Real for f64 {
     }
 }
 
+/// A number that enters a sweep on scalar `T`: `T` itself, or an `f64` constant of a dual
+/// sweep (the exogenous inputs of a Hessian's sweeps have no tangent, and reading them as
+/// `f64` spares writing and reading 88-byte duals where 8 bytes do).
+pub trait Lift<T>: Copy {
+    /// The number as a `T` (a constant if it is an `f64`).
+    fn lift(self) -> T;
+}
+
+impl<T: Real> Lift<T> for T {
+    #[inline(always)]
+    fn lift(self) -> T {
+        self
+    }
+}
+
+impl<const D: usize> Lift<Dual<D>> for f64 {
+    #[inline(always)]
+    fn lift(self) -> Dual<D> {
+        Dual::cst(self)
+    }
+}
+
 /// A forward-mode dual number with `D` tangent directions: `v + sum_k d[k] eps_k`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Dual<const D: usize> {

@@ -28,7 +28,7 @@
 //! gradient itself (exact Hessian columns).
 
 use crate::model::{ArmModel, ArmTrig, ObjectModel, Problem};
-use crate::scalar::{v2, Real};
+use crate::scalar::{v2, Lift, Real};
 
 /// The four numbers of `s` from `at`, borrowed: copying four `Dual<10>` for each arm call
 /// measured ~6% of a Hessian's sweeps.
@@ -59,20 +59,21 @@ impl Cluster {
     }
 }
 
-/// Inputs of a sweep. Empty slices mean zero where noted.
+/// Inputs of a sweep. Empty slices mean zero where noted. The exogenous sequences are
+/// numbers `E` that lift to `T` (see [`Lift`]): `T` itself by default.
 #[derive(Debug, Clone, Copy)]
-pub struct Inputs<'a, T> {
+pub struct Inputs<'a, T, E = T> {
     /// Feed-forward torques, per cluster arm `2N` numbers (`[tau1, tau2]` per interval).
     pub tau_ff: &'a [T],
     /// Only without the object: per cluster arm, the object position entering the arm
     /// (`2 * samples` numbers each).
-    pub exo_position: &'a [T],
+    pub exo_position: &'a [E],
     /// Only with the object: the spring anchor `A[n]` (`2 * samples`); empty = zero.
-    pub exo_force: &'a [T],
+    pub exo_force: &'a [E],
     /// Prices on the arms' positions, per cluster arm `2 * samples`; empty = zero.
-    pub arm_price: &'a [T],
+    pub arm_price: &'a [E],
     /// Price on the object's positions (`2 * samples`); empty = zero.
-    pub object_price: &'a [T],
+    pub object_price: &'a [E],
 }
 
 /// Cost of a forward pass, split as docs/model.md "Decomposition and prices".
@@ -228,7 +229,7 @@ impl<T: Real> Sweep<T> {
     }
 
     /// Checks the lengths of `inputs` against the cluster.
-    pub fn check(&self, inputs: &Inputs<'_, T>) -> crate::Result<()> {
+    pub fn check<E: Lift<T>>(&self, inputs: &Inputs<'_, T, E>) -> crate::Result<()> {
         let na = self.cluster.arms.len();
         let seq = 2 * self.samples();
         let expect = |what: &str, got: usize, expected: usize, optional: bool| {
@@ -265,20 +266,27 @@ impl<T: Real> Sweep<T> {
         [s[2 * n], s[2 * n + 1]]
     }
 
+    /// Sample `n` of an input sequence at `offset`.
     #[inline(always)]
-    fn get2_or_zero(s: &[T], offset: usize, n: usize) -> [T; 2] {
+    fn lift2<E: Lift<T>>(s: &[E], offset: usize, n: usize) -> [T; 2] {
+        [s[offset + 2 * n].lift(), s[offset + 2 * n + 1].lift()]
+    }
+
+    /// [`Self::lift2`], or zero for an empty sequence.
+    #[inline(always)]
+    fn lift2_or_zero<E: Lift<T>>(s: &[E], offset: usize, n: usize) -> [T; 2] {
         if s.is_empty() {
             [T::default(); 2]
         } else {
-            [s[offset + 2 * n], s[offset + 2 * n + 1]]
+            Self::lift2(s, offset, n)
         }
     }
 
     /// Positions and spring force at sample `n` from the cluster state `x` (length
     /// `nx`); stores them and returns nothing.
-    fn sample_outputs(
+    fn sample_outputs<E: Lift<T>>(
         &mut self,
-        inputs: &Inputs<'_, T>,
+        inputs: &Inputs<'_, T, E>,
         x_offset: usize,
         from_states: bool,
         n: usize,
@@ -309,7 +317,7 @@ impl<T: Real> Sweep<T> {
             self.positions[na * seq + 2 * n + 1] = r[1];
             let mut s = v2::mat(&self.object.total_stiffness, r);
             s = [-s[0], -s[1]];
-            s = v2::add(s, Self::get2_or_zero(inputs.exo_force, 0, n));
+            s = v2::add(s, Self::lift2_or_zero(inputs.exo_force, 0, n));
             for a in 0..na {
                 let p = Self::get2(&self.positions[a * seq..], n);
                 s = v2::add(s, v2::mat(&self.arms[a].stiffness, p));
@@ -321,19 +329,19 @@ impl<T: Real> Sweep<T> {
 
     /// The position entering cluster arm `a` at sample `n`.
     #[inline(always)]
-    fn arm_input(&self, inputs: &Inputs<'_, T>, a: usize, n: usize) -> [T; 2] {
+    fn arm_input<E: Lift<T>>(&self, inputs: &Inputs<'_, T, E>, a: usize, n: usize) -> [T; 2] {
         let seq = 2 * self.samples();
         if self.cluster.object {
             let na = self.cluster.arms.len();
             Self::get2(&self.positions[na * seq..], n)
         } else {
-            Self::get2(&inputs.exo_position[a * seq..], n)
+            Self::lift2(inputs.exo_position, a * seq, n)
         }
     }
 
     /// Runs the coupled RK4 forward from the initial states and evaluates the cost.
     /// Inputs must have passed [`Self::check`].
-    pub fn forward(&mut self, inputs: &Inputs<'_, T>) -> CostParts<T> {
+    pub fn forward<E: Lift<T>>(&mut self, inputs: &Inputs<'_, T, E>) -> CostParts<T> {
         let na = self.cluster.arms.len();
         let nx = self.nx;
         let nf = self.fine_steps();
@@ -394,7 +402,7 @@ impl<T: Real> Sweep<T> {
         self.cost
     }
 
-    fn evaluate_cost(&self, inputs: &Inputs<'_, T>) -> CostParts<T> {
+    fn evaluate_cost<E: Lift<T>>(&self, inputs: &Inputs<'_, T, E>) -> CostParts<T> {
         let na = self.cluster.arms.len();
         let nx = self.nx;
         let nf = self.fine_steps();
@@ -430,14 +438,14 @@ impl<T: Real> Sweep<T> {
             for a in 0..na {
                 for n in 0..samples {
                     let p = Self::get2(&self.positions[a * seq..], n);
-                    cost.price -= v2::dot(Self::get2(&inputs.arm_price[a * seq..], n), p);
+                    cost.price -= v2::dot(Self::lift2(inputs.arm_price, a * seq, n), p);
                 }
             }
         }
         if self.cluster.object && !inputs.object_price.is_empty() {
             for n in 0..samples {
                 let r = Self::get2(&self.positions[na * seq..], n);
-                cost.price -= v2::dot(Self::get2(inputs.object_price, n), r);
+                cost.price -= v2::dot(Self::lift2(inputs.object_price, 0, n), r);
             }
         }
         cost
@@ -447,9 +455,9 @@ impl<T: Real> Sweep<T> {
     /// adjoints and the spring force adjoint), turned into the adjoint of the cluster
     /// state at that sample and added to `stage_bar`. `s_bar` and `z_bar[n]` hold the
     /// adjoints that the dynamics already gave the spring force and the arms' inputs.
-    fn sample_adjoint(
+    fn sample_adjoint<E: Lift<T>>(
         &mut self,
-        inputs: &Inputs<'_, T>,
+        inputs: &Inputs<'_, T, E>,
         n: usize,
         x_offset: usize,
         from_states: bool,
@@ -490,7 +498,7 @@ impl<T: Real> Sweep<T> {
         }
         // Object: position adjoint from price, cost and the arms' inputs.
         let r_bar = if self.cluster.object {
-            let mut rb = Self::get2_or_zero(inputs.object_price, 0, n);
+            let mut rb = Self::lift2_or_zero(inputs.object_price, 0, n);
             rb = [-rb[0], -rb[1]];
             if is_grid && j >= 1 {
                 let e = v2::sub(
@@ -526,7 +534,7 @@ impl<T: Real> Sweep<T> {
             [T::default(); 2]
         };
         for a in 0..na {
-            let mut pb = Self::get2_or_zero(inputs.arm_price, a * seq, n);
+            let mut pb = Self::lift2_or_zero(inputs.arm_price, a * seq, n);
             pb = [-pb[0], -pb[1]];
             if self.cluster.object {
                 pb = v2::add(pb, v2::mat_t(&self.arms[a].stiffness, s_bar));
@@ -550,7 +558,7 @@ impl<T: Real> Sweep<T> {
     /// The adjoint sweep after [`Self::forward`] with the same inputs: fills the
     /// gradient with respect to `tau_ff`, the input-position sensitivities and the anchor
     /// sensitivities (read them with the accessors).
-    pub fn reverse(&mut self, inputs: &Inputs<'_, T>) {
+    pub fn reverse<E: Lift<T>>(&mut self, inputs: &Inputs<'_, T, E>) {
         let na = self.cluster.arms.len();
         let nx = self.nx;
         let nf = self.fine_steps();
@@ -680,7 +688,12 @@ impl<T: Real> Sweep<T> {
     }
 
     /// Motor torque of cluster arm `a` at grid point `j < Nf` (last forward pass).
-    pub fn motor_torque(&self, inputs: &Inputs<'_, T>, a: usize, j: usize) -> [T; 2] {
+    pub fn motor_torque<E: Lift<T>>(
+        &self,
+        inputs: &Inputs<'_, T, E>,
+        a: usize,
+        j: usize,
+    ) -> [T; 2] {
         let k = j / self.substeps;
         let x: [T; 4] = std::array::from_fn(|r| self.states[j * self.nx + 4 * a + r]);
         let ti = a * 2 * self.intervals + 2 * k;

@@ -34,7 +34,7 @@ pub fn coupled_trajectory(
     tau_ff: &[f64],
 ) -> crate::Result<(CostParts<f64>, Trajectory)> {
     let mut sweep = Sweep::<f64>::new(problem, Cluster::coupled(problem));
-    let inputs = Inputs {
+    let inputs: Inputs<'_, f64> = Inputs {
         tau_ff,
         exo_position: &[],
         exo_force: &[],
