@@ -567,8 +567,13 @@ impl<T: Real> Sweep<T> {
         let weights = [h / 6.0, h / 3.0, h / 3.0, h / 6.0];
         let seq = 2 * self.samples();
         self.tau_bar.iter_mut().for_each(|v| *v = T::default());
-        self.z_bar.iter_mut().for_each(|v| *v = T::default());
-        self.anchor_bar.iter_mut().for_each(|v| *v = T::default());
+        // The sweep assigns (does not add) every sample's input and anchor adjoints before
+        // it reads them, except the inputs' at the last sample, which no stage uses; the
+        // anchor's are never written without the object. Zeroing only those spares
+        // writing two sequences of 88-byte duals per Hessian sweep.
+        for a in 0..na {
+            self.z_bar[a * seq + 8 * nf..(a + 1) * seq].fill(T::default());
+        }
         // Final sample.
         self.stage_bar.iter_mut().for_each(|v| *v = T::default());
         self.sample_adjoint(inputs, 4 * nf, nf * nx, true, [T::default(); 2]);
